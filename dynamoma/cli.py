@@ -1,0 +1,170 @@
+"""The ``dynamoma`` command line. Each sub-command imports its module only when run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _info(args: argparse.Namespace) -> int:
+    from dynamoma.kinematics import RobotModel
+
+    robot = RobotModel.from_config(args.robot) if args.robot else RobotModel.shipped()
+    info = robot_info(robot)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def robot_info(robot) -> dict:
+    """A JSON-ready summary of a :class:`~dynamoma.kinematics.RobotModel`."""
+    cam = robot.camera
+    tcp_ready = robot.pose(robot.frames.tcp, robot.ready())
+    return {
+        "urdf": str(robot.urdf_path),
+        "dofs": {"base": 3, "arm": robot.n_arm, "gripper": 1, "nq": robot.nq, "nu": robot.nu},
+        "configuration_layout": ["x", "y", "theta", *robot.arm_joints, "gripper_opening"],
+        "command_layout": ["v", "omega", *[f"d_{j}" for j in robot.arm_joints]],
+        "base": {
+            "type": "differential drive",
+            "wheel_radius_m": robot.base.wheel_radius,
+            "wheel_separation_m": robot.base.wheel_separation,
+            "v_max_mps": robot.base.v_max,
+            "omega_max_radps": robot.base.omega_max,
+            "wheel_speed_max_radps": robot.base.wheel_speed_max,
+        },
+        "arm_limits": {
+            j: {
+                "lower_rad": float(lo),
+                "upper_rad": float(hi),
+                "velocity_radps": float(v),
+            }
+            for j, lo, hi, v in zip(
+                robot.arm_joints, robot.arm_lower, robot.arm_upper, robot.arm_velocity_limit
+            )
+        },
+        "gripper": {"joints": list(robot.gripper_joints), "opening_max_m": robot.gripper_max},
+        "frames": dict(vars(robot.frames)),
+        "camera": {
+            "frame": robot.frames.camera,
+            "convention": "OpenCV optical (z forward, x right, y down)",
+            "width_px": cam.width,
+            "height_px": cam.height,
+            "fovx_deg": round(cam.fovx_deg, 3),
+            "fovy_deg": cam.fovy_deg,
+            "fx_px": round(cam.fx, 4),
+            "fy_px": round(cam.fy, 4),
+            "cx_px": cam.cx,
+            "cy_px": cam.cy,
+            "depth_range_m": [cam.near, cam.far],
+        },
+        "postures": {
+            "neutral": robot.neutral().round(6).tolist(),
+            "ready": robot.ready().round(6).tolist(),
+            "tcp_at_ready_m": tcp_ready[:3, 3].round(4).tolist(),
+        },
+        "links": robot.link_names(),
+    }
+
+
+def format_info(info: dict) -> str:
+    """Human-readable rendering of :func:`robot_info` (angles in degrees)."""
+    d, b, c = info["dofs"], info["base"], info["camera"]
+    lines = [
+        f"robot description : {info['urdf']}",
+        f"degrees of freedom: base {d['base']} (x, y, theta) + arm {d['arm']} + gripper "
+        f"{d['gripper']}  ->  q has {d['nq']} entries, command u has {d['nu']}",
+        f"q layout          : {', '.join(info['configuration_layout'])}",
+        f"u layout          : {', '.join(info['command_layout'])}",
+        f"base              : differential drive, wheel radius {b['wheel_radius_m']} m, "
+        f"separation {b['wheel_separation_m']} m",
+        f"base limits       : |v| <= {b['v_max_mps']} m/s, |omega| <= {b['omega_max_radps']} rad/s, "
+        f"|wheel| <= {b['wheel_speed_max_radps']} rad/s",
+        "arm limits        :",
+    ]
+    for j, lim in info["arm_limits"].items():
+        lines.append(
+            f"  {j:<20s} [{np.degrees(lim['lower_rad']):8.1f}, {np.degrees(lim['upper_rad']):7.1f}] deg"
+            f"  |qd| <= {np.degrees(lim['velocity_radps']):6.1f} deg/s"
+        )
+    g = info["gripper"]
+    lines += [
+        f"gripper           : parallel jaw, opening 0 - {g['opening_max_m']} m ({', '.join(g['joints'])})",
+        "frames            : " + ", ".join(f"{k}={v}" for k, v in info["frames"].items()),
+        f"wrist camera      : {c['width_px']} x {c['height_px']} px, FOV {c['fovx_deg']:.1f} x "
+        f"{c['fovy_deg']:.1f} deg, fx = fy = {c['fx_px']:.2f} px, c = ({c['cx_px']}, {c['cy_px']}), "
+        f"depth {c['depth_range_m'][0]} - {c['depth_range_m'][1]} m, {c['convention']}",
+        f"ready posture     : arm {np.degrees(info['postures']['ready'][3:-1]).round(1).tolist()} deg, "
+        f"tcp at {info['postures']['tcp_at_ready_m']} m",
+    ]
+    return "\n".join(lines)
+
+
+def _render(args: argparse.Namespace) -> int:
+    from dynamoma.sim.render import render_robot
+
+    out = render_robot(Path(args.out), width=args.width, height=args.height)
+    print(f"wrote {out}")
+    return 0
+
+
+def _bench_qp(args: argparse.Namespace) -> int:
+    from dynamoma.control.bench import main as bench_main
+
+    return bench_main(steps=args.steps, json_path=args.json, seed=args.seed)
+
+
+def _build_grasps(args: argparse.Namespace) -> int:
+    from dynamoma.perception.annotations import build_cache
+
+    build_cache(names=args.objects or None, cache_dir=args.cache, seed=args.seed, workers=args.workers)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dynamoma", description="Mobile manipulation of moving objects.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("info", help="print the robot's DoFs, limits, frames and camera intrinsics")
+    s.add_argument("--json", action="store_true", help="print JSON instead of text")
+    s.add_argument("--robot", help="robot TOML sidecar (default: the shipped mobile UR5)")
+    s.set_defaults(func=_info)
+
+    s = sub.add_parser("render", help="render a third-person picture of the robot (PNG)")
+    s.add_argument("--out", default="docs/robot.png")
+    s.add_argument("--width", type=int, default=960)
+    s.add_argument("--height", type=int, default=720)
+    s.set_defaults(func=_render)
+
+    s = sub.add_parser("bench-qp", help="time the whole-body QP against placo on a tracking task")
+    s.add_argument("--steps", type=int, default=2000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", help="also write the figures to this JSON file")
+    s.set_defaults(func=_bench_qp)
+
+    s = sub.add_parser("build-grasps", help="compute and cache dense grasp annotations of YCB objects")
+    s.add_argument("objects", nargs="*", help="object names (default: all)")
+    s.add_argument("--cache", help="cache folder (default: $DYNAMOMA_CACHE or ~/.cache/dynamoma/grasps)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=1)
+    s.set_defaults(func=_build_grasps)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        print(f"dynamoma {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,256 @@
+"""Rotation and rigid-transform helpers: the only place where conventions are converted.
+
+Conventions (also in the README):
+
+* Quaternions: ``wxyz`` is MuJoCo's order, ``xyzw`` is SciPy's and Eigen/Pinocchio's
+  coefficient order. Every conversion between them goes through this module.
+* 6-D rotation (Zhou et al. 2019): the first two **columns** of the rotation matrix,
+  ``[r11 r21 r31 r12 r22 r32]``; back to a matrix by Gram-Schmidt.
+* 9-D grasp pose: ``[x, y, z, r6]``; a 4x4 homogeneous transform otherwise.
+* A parallel-jaw grasp is symmetric under a 180-degree rotation about its approach axis,
+  the +z axis of the tcp frame: :func:`grasp_rotation_distance` treats both as one grasp.
+
+All functions accept a single item or a batch (leading dimensions) and are pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "FLIP_Z",
+    "skew",
+    "so3_exp",
+    "so3_log",
+    "matrix_to_r6",
+    "r6_to_matrix",
+    "quat_wxyz_to_xyzw",
+    "quat_xyzw_to_wxyz",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "rotation_distance",
+    "grasp_rotation_distance",
+    "pose9_to_matrix",
+    "matrix_to_pose9",
+    "make_transform",
+    "invert_transform",
+    "grasp_distance",
+    "rot_z",
+]
+
+#: Rotation by 180 degrees about z: right-multiplying a grasp rotation by it gives the
+#: same parallel-jaw grasp with the fingers swapped.
+FLIP_Z = np.diag([-1.0, -1.0, 1.0])
+
+
+def _as_float(x: np.ndarray, name: str, trailing: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape[a.ndim - len(trailing):] != trailing:
+        raise ValueError(f"{name} must have trailing shape {trailing}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return a
+
+
+def rot_z(theta: float | np.ndarray) -> np.ndarray:
+    """Rotation matrix (or batch) about z by ``theta`` radians."""
+    t = np.asarray(theta, dtype=float)
+    c, s = np.cos(t), np.sin(t)
+    out = np.zeros(t.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 1] = c, -s
+    out[..., 1, 0], out[..., 1, 1] = s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix ``[w]_x`` so that ``skew(w) @ v == cross(w, v)``."""
+    w = _as_float(w, "w", (3,))
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (axis * angle, radians), Rodrigues."""
+    w = _as_float(w, "w", (3,))
+    theta = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = skew(w)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis * angle, angle in [0, pi]) of the rotation matrix ``R``."""
+    R = _as_float(R, "R", (3, 3))
+    m = R.reshape(-1, 3, 3)
+    cos = np.clip((np.trace(m, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    vee = 0.5 * np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], -1)
+    small = theta < 1e-6
+    scale = np.where(small, 1.0 + theta**2 / 6.0, theta / np.sin(np.where(small, 1.0, theta)))
+    out = vee * scale[:, None]
+    # Near pi, sin(theta) ~ 0 loses the axis: read it from the symmetric part instead,
+    # n n^T = (sym(R) - cos I) / (1 - cos).
+    for i in np.nonzero(theta > np.pi - 1e-3)[0]:
+        B = (0.5 * (m[i] + m[i].T) - cos[i] * np.eye(3)) / (1.0 - cos[i])
+        k = int(np.argmax(np.diag(B)))
+        n = B[:, k] / np.sqrt(B[k, k])
+        if np.dot(n, vee[i]) < 0:
+            n = -n
+        out[i] = n * theta[i]
+    return out.reshape(R.shape[:-2] + (3,))
+
+
+def matrix_to_r6(R: np.ndarray) -> np.ndarray:
+    """6-D rotation ``[r11 r21 r31 r12 r22 r32]`` (first two columns) of ``R`` (..., 3, 3)."""
+    R = _as_float(R, "R", (3, 3))
+    return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
+
+
+def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """Rotation matrix from a 6-D rotation by Gram-Schmidt (Zhou et al. 2019).
+
+    Raises ``ValueError`` if the two 3-vectors are (nearly) zero or parallel, which has no
+    rotation.
+    """
+    r6 = _as_float(r6, "r6", (6,))
+    a, b = r6[..., :3], r6[..., 3:]
+    na = np.linalg.norm(a, axis=-1, keepdims=True)
+    if np.any(na < eps):
+        raise ValueError("6-D rotation has a zero first column")
+    x = a / na
+    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
+    nb = np.linalg.norm(b, axis=-1, keepdims=True)
+    if np.any(nb < eps):
+        raise ValueError("6-D rotation columns are parallel")
+    y = b / nb
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=-1)
+
+
+def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """Reorder a MuJoCo quaternion (w, x, y, z) to SciPy/Eigen order (x, y, z, w)."""
+    q = _as_float(q, "quaternion", (4,))
+    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
+def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """Reorder a SciPy/Eigen quaternion (x, y, z, w) to MuJoCo order (w, x, y, z)."""
+    q = _as_float(q, "quaternion", (4,))
+    return np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
+
+
+def quat_to_matrix(q: np.ndarray, order: str = "wxyz") -> np.ndarray:
+    """Rotation matrix of a quaternion in ``order`` ``"wxyz"`` (MuJoCo) or ``"xyzw"`` (SciPy).
+
+    The quaternion is normalised first; a zero quaternion raises ``ValueError``.
+    """
+    if order not in ("wxyz", "xyzw"):
+        raise ValueError(f"unknown quaternion order {order!r}; use 'wxyz' or 'xyzw'")
+    q = _as_float(q, "quaternion", (4,))
+    if order == "xyzw":
+        q = quat_xyzw_to_wxyz(q)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(n < 1e-12):
+        raise ValueError("zero quaternion has no rotation")
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def matrix_to_quat(R: np.ndarray, order: str = "wxyz") -> np.ndarray:
+    """Unit quaternion (w >= 0) of a rotation matrix, in ``order`` ``"wxyz"`` or ``"xyzw"``."""
+    if order not in ("wxyz", "xyzw"):
+        raise ValueError(f"unknown quaternion order {order!r}; use 'wxyz' or 'xyzw'")
+    R = _as_float(R, "R", (3, 3))
+    m = R.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 4))
+    tr = np.trace(m, axis1=1, axis2=2)
+    for i in range(m.shape[0]):  # Shepperd's method: pick the numerically largest pivot.
+        a, t = m[i], tr[i]
+        if t > 0:
+            s = 2.0 * np.sqrt(t + 1.0)
+            q = [0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s]
+        elif a[0, 0] > a[1, 1] and a[0, 0] > a[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2])
+            q = [(a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s]
+        elif a[1, 1] > a[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2])
+            q = [(a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1])
+            q = [(a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s]
+        q = np.asarray(q)
+        q /= np.linalg.norm(q)
+        out[i] = q if q[0] >= 0 else -q
+    out = out.reshape(R.shape[:-2] + (4,))
+    return quat_wxyz_to_xyzw(out) if order == "xyzw" else out
+
+
+def rotation_distance(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Geodesic distance on SO(3), in radians in [0, pi], between ``Ra`` and ``Rb``."""
+    Ra = _as_float(Ra, "Ra", (3, 3))
+    Rb = _as_float(Rb, "Rb", (3, 3))
+    # Trace of Ra^T Rb without forming the product.
+    tr = np.sum(Ra * Rb, axis=(-2, -1))
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
+def grasp_rotation_distance(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Rotation distance (rad) between two parallel-jaw grasps, symmetric about approach +z.
+
+    ``min(d(Ra, Rb), d(Ra, Rb @ Rz(pi)))``: a grasp and its 180-degree flip about the
+    approach axis are the same grasp.
+    """
+    return np.minimum(rotation_distance(Ra, Rb), rotation_distance(Ra, np.asarray(Rb) @ FLIP_Z))
+
+
+def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous transform (or batch) from rotation ``R`` and translation ``p`` (m)."""
+    R = _as_float(R, "R", (3, 3))
+    p = _as_float(p, "p", (3,))
+    shape = np.broadcast_shapes(R.shape[:-2], p.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert_transform(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform (or batch)."""
+    T = _as_float(T, "T", (4, 4))
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return make_transform(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
+
+
+def pose9_to_matrix(g: np.ndarray) -> np.ndarray:
+    """4x4 transform from a 9-D grasp pose ``[x, y, z, r6]`` (batch allowed)."""
+    g = _as_float(g, "9-D pose", (9,))
+    return make_transform(r6_to_matrix(g[..., 3:]), g[..., :3])
+
+
+def matrix_to_pose9(T: np.ndarray) -> np.ndarray:
+    """9-D grasp pose ``[x, y, z, r6]`` of a 4x4 transform (batch allowed)."""
+    T = _as_float(T, "T", (4, 4))
+    return np.concatenate([T[..., :3, 3], matrix_to_r6(T[..., :3, :3])], axis=-1)
+
+
+def grasp_distance(Ta: np.ndarray, Tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (m) and symmetric rotation (rad) distance between two grasp transforms."""
+    Ta = _as_float(Ta, "Ta", (4, 4))
+    Tb = _as_float(Tb, "Tb", (4, 4))
+    dp = np.linalg.norm(Ta[..., :3, 3] - Tb[..., :3, 3], axis=-1)
+    return dp, grasp_rotation_distance(Ta[..., :3, :3], Tb[..., :3, :3])
