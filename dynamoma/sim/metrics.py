@@ -1,0 +1,91 @@
+"""DOMM metrics, as the paper defines them, plus our stricter extras.
+
+All are evaluated at the moment the grasp is triggered (or at the episode limit for an
+episode that never triggers, which counts as a failure of every metric):
+
+* GazeSR: the object's centre is inside the wrist camera's view frustum (both angular
+  half-fields, in front of the camera beyond the near plane) and within ``gaze_range``
+  (0.5 m) of the camera.
+* GraspSR: the tcp pose is within ``grasp_pos_tol`` (0.10 m) and ``grasp_rot_tol_deg``
+  (10 deg) of at least one densely annotated grasp of the object (moved by the object's
+  pose), a grasp and its 180-degree flip about the approach axis being the same grasp.
+  Both tolerances must hold for the *same* annotated grasp.
+* Strict GraspSR: the same with 0.03 m.
+* EStep: mean episode length over all trials, failures counted as ``max_steps`` (900).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from dynamoma.kinematics.robot import CameraIntrinsics
+from dynamoma.kinematics.rotations import grasp_rotation_distance, invert_transform
+
+__all__ = ["MetricConfig", "gaze_success", "grasp_errors", "grasp_success", "effective_step", "success_rate"]
+
+
+@dataclass(frozen=True)
+class MetricConfig:
+    """Thresholds of the DOMM metrics (m, degrees)."""
+
+    gaze_range: float = 0.5
+    grasp_pos_tol: float = 0.10
+    grasp_rot_tol_deg: float = 10.0
+    strict_pos_tol: float = 0.03
+    max_steps: int = 900
+
+
+def gaze_success(
+    T_world_camera: np.ndarray,
+    p_object: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    max_range: float = 0.5,
+) -> bool:
+    """Whether the point ``p_object`` (world, m) is in view and within ``max_range`` m.
+
+    ``T_world_camera`` is the OpenCV optical frame's pose (z forward, x right, y down).
+    """
+    p = invert_transform(np.asarray(T_world_camera, float)) @ np.append(np.asarray(p_object, float), 1.0)
+    x, y, z = p[:3]
+    if z <= intrinsics.near:
+        return False
+    half_x = np.tan(np.radians(intrinsics.fovx_deg) / 2.0)
+    half_y = np.tan(np.radians(intrinsics.fovy_deg) / 2.0)
+    return bool(abs(x) <= z * half_x and abs(y) <= z * half_y and np.linalg.norm(p[:3]) <= max_range)
+
+
+def grasp_errors(T_tcp: np.ndarray, grasps_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (m) and symmetric rotation (rad) errors of a tcp pose to each grasp (N x 4 x 4)."""
+    G = np.asarray(grasps_world, float)
+    if G.ndim != 3 or G.shape[1:] != (4, 4):
+        raise ValueError(f"grasps must be N x 4 x 4, got {G.shape}")
+    T = np.asarray(T_tcp, float)
+    dp = np.linalg.norm(G[:, :3, 3] - T[:3, 3], axis=1)
+    dr = grasp_rotation_distance(T[None, :3, :3], G[:, :3, :3])
+    return dp, dr
+
+
+def grasp_success(T_tcp: np.ndarray, grasps_world: np.ndarray, pos_tol: float, rot_tol_deg: float) -> bool:
+    """True if one annotated grasp is within both ``pos_tol`` (m) and ``rot_tol_deg`` (deg)."""
+    if len(grasps_world) == 0:
+        return False
+    dp, dr = grasp_errors(T_tcp, grasps_world)
+    return bool(np.any((dp <= pos_tol) & (dr <= np.radians(rot_tol_deg))))
+
+
+def effective_step(steps: Iterable[int], successes: Iterable[bool], max_steps: int = 900) -> float:
+    """EStep: mean episode length, a failed episode counted as ``max_steps``."""
+    lengths = [s if ok else max_steps for s, ok in zip(steps, successes)]
+    if not lengths:
+        raise ValueError("EStep of no episodes")
+    return float(np.mean(lengths))
+
+
+def success_rate(flags: Sequence[bool]) -> float:
+    """Percentage (0-100) of true flags."""
+    if len(flags) == 0:
+        raise ValueError("success rate of no episodes")
+    return 100.0 * float(np.mean(np.asarray(flags, bool)))
