@@ -30,9 +30,8 @@ _OPTICAL_TO_MUJOCO_CAM = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz
 
 @dataclass(frozen=True)
 class ActuatorGains:
-    """Servo gains of the simulated robot (SI units: N/(m/s), N m/rad, N m/(rad/s), N/m)."""
+    """Servo gains of the simulated arm and gripper (N m/rad, N m s/rad, N/m, N s/m, N)."""
 
-    base_kv: float = 4000.0
     arm_kp: float = 3000.0
     arm_kv: float = 150.0
     gripper_kp: float = 800.0
@@ -68,10 +67,10 @@ def _urdf_for_mujoco(robot: RobotModel) -> str:
 def robot_spec(robot: RobotModel, gains: ActuatorGains = ActuatorGains()) -> mujoco.MjSpec:
     """A MuJoCo spec of ``robot``, built from its URDF, with base joints, camera and actuators.
 
-    Actuators (in this order): velocity servos on ``base_x``, ``base_y``, ``base_yaw``
-    (commanded with the world-frame velocity of a no-slip differential drive), position
-    servos on each arm joint, and one position servo per finger joint whose control is
-    the finger's share of the gripper opening (m).
+    Actuators (in this order): position servos on each arm joint, and one force-limited
+    position servo per finger joint whose control is the finger's share of the gripper
+    opening (m). The base joints have no actuator: the simulator drives them as an ideal
+    no-slip differential drive (see ``dynamoma.sim.world``).
     """
     try:
         spec = mujoco.MjSpec.from_string(_urdf_for_mujoco(robot))
@@ -99,16 +98,6 @@ def robot_spec(robot: RobotModel, gains: ActuatorGains = ActuatorGains()) -> muj
     for role, frame in vars(robot.frames).items():
         spec.body(frame).add_site(name=f"site_{role}", size=[0.005, 0, 0], rgba=[1, 0, 0, 0.5], group=5)
 
-    for name in BASE_JOINTS:
-        spec.add_actuator(
-            name=f"act_{name}",
-            target=name,
-            trntype=mujoco.mjtTrn.mjTRN_JOINT,
-            gaintype=mujoco.mjtGain.mjGAIN_FIXED,
-            biastype=mujoco.mjtBias.mjBIAS_AFFINE,
-            gainprm=[gains.base_kv] + [0] * 9,
-            biasprm=[0, 0, -gains.base_kv] + [0] * 7,
-        )
     for name, lo, hi in zip(robot.arm_joints, robot.arm_lower, robot.arm_upper):
         spec.add_actuator(
             name=f"act_{name}",

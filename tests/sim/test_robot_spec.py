@@ -64,8 +64,9 @@ def test_mujoco_camera_is_the_optical_frame_flipped(robot, mj):
 def test_actuators_and_base_joints(robot, mj):
     model, _ = mj
     names = [model.actuator(i).name for i in range(model.nu)]
-    assert names[:3] == ["act_base_x", "act_base_y", "act_base_yaw"]
-    assert len(names) == 3 + robot.n_arm + len(robot.gripper_joints)
+    assert names == [f"act_{j}" for j in (*robot.arm_joints, *robot.gripper_joints)]
+    for j in ("base_x", "base_y", "base_yaw"):  # kinematic base joints, in q order
+        assert model.joint(j).qposadr[0] == ["base_x", "base_y", "base_yaw"].index(j)
 
 
 def test_missing_mesh_is_named(robot, tmp_path):

@@ -1,0 +1,223 @@
+"""The simulated world: robot + one object in MuJoCo, stepped at the control rate.
+
+Actuation, per control step of ``dt`` seconds split into physics sub-steps:
+
+* base: an ideal differential drive. The planar joints are set kinematically from the
+  command ``(v, omega)`` by exact unicycle integration, so the base never slips sideways
+  (the controller already keeps ``v``, ``omega`` and wheel speeds within limits);
+* arm: position servos (with gravity compensation of the links) tracking the integral of
+  the commanded joint velocities, clipped to the joint limits;
+* gripper: one force-limited position servo per finger.
+
+The object is kinematic (its free joint is overwritten from an :class:`ObjectMotion`
+every sub-step) until :meth:`World.release_object` hands it to physics, e.g. once the
+gripper has closed, so that a real grasp can be checked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from dynamoma.kinematics.robot import RobotModel
+from dynamoma.kinematics.rotations import matrix_to_quat, so3_log
+from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, get_configuration, set_configuration
+from dynamoma.sim.scene import build_scene
+
+__all__ = ["World", "CameraFrame", "OBJECT_BODY"]
+
+#: Name of the target object's body (its frame is the mesh file's frame).
+OBJECT_BODY = "object"
+
+
+@dataclass
+class CameraFrame:
+    """One wrist-camera frame: RGB (H x W x 3 uint8, optional), depth (H x W, metres along
+    the optical axis; 0 where nothing is within range) and the target's mask (H x W bool)."""
+
+    depth: np.ndarray
+    mask: np.ndarray
+    rgb: np.ndarray | None = None
+
+
+class World:
+    """Robot and one object (mesh at ``object_mesh``, metres, density ``object_density``)."""
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        object_mesh: str | Path,
+        object_density: float = 400.0,
+        physics_dt: float = 0.002,
+        gains: ActuatorGains = ActuatorGains(),
+        render_size: tuple[int, int] | None = None,
+    ) -> None:
+        path = Path(object_mesh)
+        if not path.is_file():
+            raise FileNotFoundError(f"object mesh not found: {path}")
+        self.robot = robot
+        spec = build_scene(robot, gains)
+        self._kv_over_kp = gains.arm_kv / gains.arm_kp
+        spec.option.timestep = physics_dt
+        for body in spec.bodies:  # the robot's links: compensate gravity as a real arm does
+            if body.name != "world":
+                body.gravcomp = 1.0
+        spec.add_mesh(name="object_mesh", file=str(path))
+        body = spec.worldbody.add_body(name=OBJECT_BODY, pos=[3.0, 0.0, 1.0])
+        body.add_freejoint(name="object_free")
+        body.add_geom(
+            name="object_geom", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh",
+            density=object_density, friction=[1.0, 0.02, 0.001], rgba=[0.85, 0.45, 0.2, 1.0],
+            condim=4,
+        )
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.physics_dt = physics_dt
+        m = self.model
+        self._arm_act = [m.actuator(f"act_{j}").id for j in robot.arm_joints]
+        self._grip_act = [m.actuator(f"act_{j}").id for j in robot.gripper_joints]
+        self._base_qadr = [m.joint(j).qposadr[0] for j in BASE_JOINTS]
+        self._base_vadr = [m.joint(j).dofadr[0] for j in BASE_JOINTS]
+        self._obj_qadr = m.joint("object_free").qposadr[0]
+        self._obj_vadr = m.joint("object_free").dofadr[0]
+        self._obj_body = m.body(OBJECT_BODY).id
+        self._obj_geom = m.geom("object_geom").id
+        self._cam = m.camera(CAMERA_NAME).id
+        self._renderer = None
+        self._render_size = render_size or (robot.camera.width, robot.camera.height)
+        self.motion = None
+        self.object_free = False
+        self.time = 0.0
+        self._arm_target = np.zeros(robot.n_arm)
+        self._q_base = np.zeros(3)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q: np.ndarray, motion) -> None:
+        """Put the robot at ``q`` (at rest) and the object at ``motion.pose(0)``."""
+        q = self.robot.check_q(q)
+        mujoco.mj_resetData(self.model, self.data)
+        set_configuration(self.robot, self.model, self.data, q)
+        self._q_base = q[:3].copy()
+        self._arm_target = q[self.robot.arm_slice].copy()
+        self.data.ctrl[self._arm_act] = self._arm_target
+        self.data.ctrl[self._grip_act] = q[-1] / max(len(self._grip_act), 1)
+        self.motion = motion
+        self.object_free = False
+        self.time = 0.0
+        self._place_object(0.0)
+        mujoco.mj_forward(self.model, self.data)
+
+    def q(self) -> np.ndarray:
+        """The robot's measured configuration ``[x, y, theta, arm, gripper opening]``."""
+        return get_configuration(self.robot, self.model, self.data)
+
+    def object_pose(self) -> np.ndarray:
+        """The object's true 4x4 world pose (its mesh frame)."""
+        T = np.eye(4)
+        T[:3, :3] = self.data.xmat[self._obj_body].reshape(3, 3)
+        T[:3, 3] = self.data.xpos[self._obj_body]
+        return T
+
+    def site_pose(self, role: str) -> np.ndarray:
+        """4x4 world pose of the robot's frame with ``role`` (``tcp``, ``camera``, ...)."""
+        sid = self.model.site(f"site_{role}").id
+        T = np.eye(4)
+        T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
+        T[:3, 3] = self.data.site_xpos[sid]
+        return T
+
+    def release_object(self) -> None:
+        """Stop driving the object: from now on it moves under physics and contacts."""
+        self.object_free = True
+
+    def finger_contacts(self) -> int:
+        """How many of the two fingers touch the object now."""
+        fingers = {self.model.body(b).id for b in ("left_finger", "right_finger")}
+        touching = set()
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
+            if self._obj_geom in (c.geom1, c.geom2):
+                other = b2 if c.geom1 == self._obj_geom else b1
+                if other in fingers:
+                    touching.add(other)
+        return len(touching)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, u: np.ndarray, gripper_opening: float, dt: float) -> None:
+        """Apply the command ``u = [v, omega, arm velocities]`` and a gripper opening (m)
+        for ``dt`` seconds (a whole number of physics steps)."""
+        u = self.robot.check_u(u)
+        n = int(round(dt / self.physics_dt))
+        if n < 1 or abs(n * self.physics_dt - dt) > 1e-9:
+            raise ValueError(f"dt = {dt} s is not a whole number of physics steps of {self.physics_dt} s")
+        robot = self.robot
+        arm_start = self._arm_target
+        self._arm_target = np.clip(self._arm_target + u[2:] * dt, robot.arm_lower, robot.arm_upper)
+        width = float(np.clip(gripper_opening, 0.0, robot.gripper_max))
+        self.data.ctrl[self._grip_act] = width / max(len(self._grip_act), 1)
+        q3 = np.concatenate([self._q_base, np.zeros(robot.n_arm + 1)])
+        ub = np.concatenate([u[:2], np.zeros(robot.n_arm)])
+        # Velocity feed-forward: with ctrl = target + (kv / kp) qd_cmd the servo force is
+        # kp (target - q) + kv (qd_cmd - qd), which tracks a ramp without lag.
+        feedforward = self._kv_over_kp * u[2:]
+        for k in range(n):
+            ramp = arm_start + (self._arm_target - arm_start) * (k + 1) / n
+            self.data.ctrl[self._arm_act] = ramp + feedforward
+            q3 = robot.integrate(q3, ub, self.physics_dt)
+            self.data.qpos[self._base_qadr] = q3[:3]
+            th = q3[2]
+            self.data.qvel[self._base_vadr] = [u[0] * np.cos(th), u[0] * np.sin(th), u[1]]
+            mujoco.mj_step(self.model, self.data)
+            self.time += self.physics_dt
+            if not self.object_free:
+                self._place_object(self.time)
+        self._q_base = q3[:3].copy()
+        self.data.qpos[self._base_qadr] = self._q_base
+        mujoco.mj_forward(self.model, self.data)
+
+    def _place_object(self, t: float) -> None:
+        T = self.motion.pose(t)
+        self.data.qpos[self._obj_qadr : self._obj_qadr + 3] = T[:3, 3]
+        self.data.qpos[self._obj_qadr + 3 : self._obj_qadr + 7] = matrix_to_quat(T[:3, :3], "wxyz")
+        # Free-joint velocity: linear in world, angular in the body frame.
+        h = 1e-3
+        Tn = self.motion.pose(t + h)
+        self.data.qvel[self._obj_vadr : self._obj_vadr + 3] = (Tn[:3, 3] - T[:3, 3]) / h
+        self.data.qvel[self._obj_vadr + 3 : self._obj_vadr + 6] = so3_log(T[:3, :3].T @ Tn[:3, :3]) / h
+
+    # ------------------------------------------------------------------ camera
+    def render_wrist(self, rgb: bool = False) -> CameraFrame:
+        """Render the wrist camera: depth (m, 0 outside the camera's depth range), the
+        object's mask and optionally RGB."""
+        from dynamoma.sim.render import make_renderer
+
+        if self._renderer is None:
+            self._renderer = make_renderer(self.model, *self._render_size)
+        r = self._renderer
+        cam = self.robot.camera
+        r.enable_depth_rendering()
+        r.update_scene(self.data, camera=self._cam)
+        depth = r.render().astype(float).copy()
+        r.disable_depth_rendering()
+        depth[(depth < cam.near) | (depth > cam.far)] = 0.0
+        r.enable_segmentation_rendering()
+        r.update_scene(self.data, camera=self._cam)
+        seg = r.render()
+        r.disable_segmentation_rendering()
+        # Channel 0 is the object id, channel 1 its type (mjOBJ_GEOM = 5).
+        mask = (seg[..., 0] == self._obj_geom) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+        image = None
+        if rgb:
+            r.update_scene(self.data, camera=self._cam)
+            image = r.render().copy()
+        return CameraFrame(depth=depth, mask=mask & (depth > 0), rgb=image)
+
+    def close(self) -> None:
+        """Free the renderer's GL context."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

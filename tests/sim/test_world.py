@@ -1,0 +1,77 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+
+from dynamoma.kinematics import RobotModel
+from dynamoma.kinematics.rotations import invert_transform
+from dynamoma.sim.motion import sample_motion
+from dynamoma.sim.scenarios import preset
+from dynamoma.sim.world import World
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RobotModel.shipped()
+
+
+@pytest.fixture(scope="module")
+def world(robot, tmp_path_factory):
+    mesh = tmp_path_factory.mktemp("mesh") / "box.stl"
+    trimesh.creation.box(extents=[0.06, 0.06, 0.12]).export(mesh)
+    w = World(robot, mesh)
+    yield w
+    w.close()
+
+
+def _still(motion, p):
+    return dataclasses.replace(motion, start=np.asarray(p, float), speed=0.0, spin_rate=0.0, wander_amp=np.zeros(2))
+
+
+def test_base_is_an_exact_no_slip_drive_and_arm_tracks_velocity(robot, world):
+    motion = sample_motion(preset("frontal"), np.random.default_rng(0))
+    q0 = robot.ready()
+    world.reset(q0, motion)
+    u = np.array([0.6, 0.4, 0.3, -0.2, 0.25, 0.1, -0.3, 0.2])
+    q_ref = q0.copy()
+    for _ in range(50):
+        world.step(u, 0.085, 0.02)
+        q_ref = robot.integrate(q_ref, u, 0.02)
+        q = world.q()
+        assert np.allclose(q[:3], q_ref[:3], atol=1e-9)
+    assert np.abs(q[robot.arm_slice] - q_ref[robot.arm_slice]).max() < 2e-3
+    assert q[-1] == pytest.approx(0.085, abs=1e-3)
+    # MuJoCo's tcp site and Pinocchio's tcp at the measured q coincide.
+    assert np.allclose(world.site_pose("tcp"), robot.pose("tcp", q), atol=1e-9)
+
+
+def test_object_follows_its_motion_then_falls_when_released(robot, world):
+    motion = sample_motion(preset("lateral"), np.random.default_rng(4))
+    world.reset(robot.ready(), motion)
+    for _ in range(25):
+        world.step(np.zeros(robot.nu), 0.085, 0.02)
+    assert np.allclose(world.object_pose(), motion.pose(0.5), atol=1e-9)
+    world.release_object()
+    z0 = world.object_pose()[2, 3]
+    for _ in range(10):
+        world.step(np.zeros(robot.nu), 0.085, 0.02)
+    assert world.object_pose()[2, 3] < z0 - 0.02  # falls under gravity
+
+
+def test_wrist_depth_and_mask_see_the_object_where_it_is(robot, world):
+    q = robot.ready()
+    T_cam = robot.pose("camera_optical", q)
+    p = T_cam[:3, 3] + 0.4 * T_cam[:3, 2]
+    world.reset(q, _still(sample_motion(preset("frontal"), np.random.default_rng(1)), p))
+    frame = world.render_wrist()
+    cam = robot.camera
+    assert frame.depth.shape == (cam.height, cam.width) and frame.mask.any()
+    # Back-project the masked pixels: they lie on the box (within its half-diagonal).
+    v, u = np.nonzero(frame.mask)
+    z = frame.depth[v, u]
+    pts = np.stack([(u + 0.5 - cam.cx) * z / cam.fx, (v + 0.5 - cam.cy) * z / cam.fy, z, np.ones_like(z)])
+    centre_cam = invert_transform(T_cam) @ np.append(world.object_pose()[:3, 3], 1.0)
+    dist = np.linalg.norm(pts[:3].T - centre_cam[:3], axis=1)
+    assert dist.max() < np.linalg.norm([0.03, 0.03, 0.06]) + 0.01
+    assert np.median(np.abs(pts[0] / pts[2])) < 0.2  # near the image centre
