@@ -1,0 +1,128 @@
+"""Model-based grasp-trajectory predictors: linear extrapolation and a Kalman filter.
+
+Both work on the history of the fused grasp ``g_cur`` in the world frame and predict its
+next ``horizon`` poses at ``dt`` spacing under constant linear and angular velocity.
+Rotations are handled on SO(3) (log/exp maps), never componentwise, and every observed
+rotation is first replaced by whichever of itself and its 180-degree flip about the
+approach axis is closer to the current estimate (a parallel-jaw grasp's symmetry).
+
+Too-short history: with one observation both predict a constant trajectory; with none
+they raise ``ValueError``. NaNs in the history raise ``ValueError``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, r6_to_matrix, rotation_distance, so3_exp, so3_log
+from dynamoma.predict.interface import History, Prediction
+
+__all__ = ["LinearExtrapolation", "KalmanFilterPredictor", "rollout_constant_velocity"]
+
+
+def _check(history: History) -> None:
+    if len(history.times) == 0:
+        raise ValueError("cannot predict from an empty history")
+    if not np.all(np.isfinite(history.grasps)) or not np.all(np.isfinite(history.times)):
+        raise ValueError("history contains NaN or inf")
+
+
+def _aligned_rotations(grasps: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Rotations of the grasps, each flipped about +z if that is closer to ``reference``."""
+    R = r6_to_matrix(grasps[:, 3:])
+    flipped = R @ FLIP_Z
+    use = rotation_distance(reference, flipped) < rotation_distance(reference, R)
+    return np.where(use[:, None, None], flipped, R)
+
+
+def rollout_constant_velocity(
+    p: np.ndarray, v: np.ndarray, R: np.ndarray, w: np.ndarray, horizon: int, dt: float
+) -> np.ndarray:
+    """``horizon`` x 9 poses ``p + v j dt``, ``exp(w j dt) R`` for j = 1..horizon (world)."""
+    j = np.arange(1, horizon + 1, dtype=float)[:, None] * dt
+    pos = p + v * j
+    rot = so3_exp(w[None, :] * j) @ R
+    return np.concatenate([pos, matrix_to_r6(rot)], axis=1)
+
+
+def _single(traj: np.ndarray) -> Prediction:
+    return Prediction(trajectories=traj[None], confidences=np.ones(1), selected=0)
+
+
+@dataclass
+class LinearExtrapolation:
+    """Least-squares linear and angular velocity over the last ``window`` observations,
+    extrapolated from the newest one."""
+
+    horizon: int = 8
+    dt: float = 0.1
+    window: int = 5
+
+    def predict(self, history: History) -> Prediction:
+        _check(history)
+        t = history.times[-self.window :]
+        g = history.grasps[-self.window :]
+        R_last = r6_to_matrix(g[-1, 3:])
+        R = _aligned_rotations(g, R_last)
+        if len(t) < 2:
+            v = w = np.zeros(3)
+        else:
+            tc = t - t[-1]
+            # Least squares slope through the newest sample: x(t) = x_last + v t.
+            denom = float(tc @ tc)
+            v = tc @ (g[:, :3] - g[-1, :3]) / denom
+            rel = so3_log(R @ R_last.T)  # world-frame rotation vectors relative to the newest
+            w = tc @ rel / denom
+        return _single(rollout_constant_velocity(g[-1, :3], v, R_last, w, self.horizon, self.dt))
+
+
+@dataclass
+class KalmanFilterPredictor:
+    """Constant-velocity Kalman filters: one on position/velocity in R^3, one on rotation /
+    angular velocity in the tangent space of SO(3) at the newest observation (rotation
+    vectors from the log map, mapped back with the exp map). Noises are in SI units.
+
+    The filter is re-run over the history at every call (histories are short), so the
+    predictor itself holds no state and is safe to share between episodes.
+    """
+
+    horizon: int = 8
+    dt: float = 0.1
+    accel_noise: float = 0.5  # m/s^2, white acceleration density
+    ang_accel_noise: float = 1.0  # rad/s^2
+    pos_meas_noise: float = 0.01  # m
+    rot_meas_noise: float = 0.05  # rad
+
+    def _filter(self, times, meas, q_acc, r_meas):
+        """One 3-D constant-velocity filter over H x 3 measurements (positions, or rotation
+        vectors); returns the filtered value and rate at the last time."""
+        x = meas[0].copy()
+        v = np.zeros(3)
+        P = np.diag([r_meas**2] * 3 + [1.0] * 3)
+        I3 = np.eye(3)
+        for k in range(1, len(times)):
+            h = times[k] - times[k - 1]
+            F = np.block([[I3, h * I3], [np.zeros((3, 3)), I3]])
+            Q = q_acc**2 * np.block([[h**3 / 3 * I3, h**2 / 2 * I3], [h**2 / 2 * I3, h * I3]])
+            s = F @ np.concatenate([x, v])
+            P = F @ P @ F.T + Q
+            S = P[:3, :3] + r_meas**2 * I3
+            K = P[:, :3] @ np.linalg.inv(S)
+            s = s + K @ (meas[k] - s[:3])
+            P = P - K @ P[:3, :]  # (I - K H) P with H = [I 0]
+            x, v = s[:3], s[3:]
+        return x, v
+
+    def predict(self, history: History) -> Prediction:
+        _check(history)
+        t, g = history.times, history.grasps
+        p, v = self._filter(t, g[:, :3], self.accel_noise, self.pos_meas_noise)
+        # Rotation vectors relative to the newest observation are small and continuous
+        # over a short history: a linear filter on them is a filter on SO(3) in that chart.
+        R_last = r6_to_matrix(g[-1, 3:])
+        rel = so3_log(_aligned_rotations(g, R_last) @ R_last.T)
+        dtheta, w = self._filter(t, rel, self.ang_accel_noise, self.rot_meas_noise)
+        R = so3_exp(dtheta) @ R_last
+        return _single(rollout_constant_velocity(p, v, R, w, self.horizon, self.dt))

@@ -1,0 +1,64 @@
+import numpy as np
+import pytest
+
+from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, r6_to_matrix, rotation_distance, so3_exp
+from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation
+from dynamoma.predict.interface import History
+
+
+def _constant_velocity_history(n=10, dt=0.1, flip_every_other=False, noise=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    p0, v = np.array([1.0, 0.2, 0.8]), np.array([-0.3, 0.1, 0.02])
+    R0, w = so3_exp([0.1, 0.2, 0.3]), np.array([0.0, 0.0, 0.4])
+    t = np.arange(n) * dt
+    grasps = []
+    for k, tk in enumerate(t):
+        R = so3_exp(w * tk) @ R0
+        if flip_every_other and k % 2:
+            R = R @ FLIP_Z
+        grasps.append(np.concatenate([p0 + v * tk + rng.normal(0, noise, 3), matrix_to_r6(R)]))
+
+    def truth(tq):
+        return p0 + v * tq, so3_exp(w * tq) @ R0
+
+    return History(times=t, grasps=np.array(grasps)), truth
+
+
+@pytest.mark.parametrize("cls", [LinearExtrapolation, KalmanFilterPredictor])
+@pytest.mark.parametrize("flip", [False, True])
+def test_constant_velocity_is_extrapolated(cls, flip):
+    hist, truth = _constant_velocity_history(flip_every_other=flip)
+    pred = cls(horizon=6, dt=0.1).predict(hist)
+    assert pred.trajectories.shape == (1, 6, 9) and pred.selected == 0 and pred.confidences.sum() == 1
+    tol_p, tol_r = (1e-9, 1e-9) if cls is LinearExtrapolation else (0.01, 0.02)
+    for j, g in enumerate(pred.best, start=1):
+        p, R = truth(hist.times[-1] + 0.1 * j)
+        assert np.linalg.norm(g[:3] - p) < tol_p * (1 if cls is LinearExtrapolation else j)
+        Rg = r6_to_matrix(g[3:])
+        d = min(rotation_distance(Rg, R), rotation_distance(Rg, R @ FLIP_Z))
+        assert d < tol_r * (1 if cls is LinearExtrapolation else j)
+
+
+def test_kalman_filter_smooths_noise_better_than_raw_extrapolation():
+    errs = {"lin": [], "kf": []}
+    for seed in range(20):
+        hist, truth = _constant_velocity_history(n=15, noise=0.01, seed=seed)
+        p_true = truth(hist.times[-1] + 0.8)[0]
+        errs["lin"].append(np.linalg.norm(LinearExtrapolation(horizon=8, window=2).predict(hist).best[-1, :3] - p_true))
+        errs["kf"].append(np.linalg.norm(KalmanFilterPredictor(horizon=8).predict(hist).best[-1, :3] - p_true))
+    assert np.mean(errs["kf"]) < np.mean(errs["lin"])
+
+
+def test_short_and_bad_histories():
+    one = History(times=[0.0], grasps=[np.r_[0.5, 0, 0.8, matrix_to_r6(np.eye(3))]])
+    for cls in (LinearExtrapolation, KalmanFilterPredictor):
+        traj = cls(horizon=4).predict(one).best
+        assert np.allclose(traj, one.grasps[0])  # constant
+        with pytest.raises(ValueError, match="empty"):
+            cls().predict(History(times=np.zeros(0), grasps=np.zeros((0, 9))))
+        bad = History(times=[0.0, 0.1], grasps=np.vstack([one.grasps, one.grasps]))
+        bad.grasps[1, 0] = np.nan
+        with pytest.raises(ValueError, match="NaN"):
+            cls().predict(bad)
+    with pytest.raises(ValueError, match="increasing"):
+        History(times=[0.0, 0.0], grasps=np.zeros((2, 9)))
