@@ -1,0 +1,536 @@
+"""Tasks of the whole-body QP: each is an error ``e(q)``, its Jacobian and a weight.
+
+The decision variable is the command ``u = [v, omega, qd_arm]`` (``RobotModel.nu`` entries).
+Every task has
+
+* ``compute_error(state)``: the error ``e`` (current minus target; zero when done);
+* ``compute_jacobian(state)``: ``J = de/du``, so that ``e`` changes at ``J u`` under ``u``
+  (dim x nu; the base columns are the diff-drive's ``v`` and ``omega``, so no lateral base
+  velocity can appear);
+* ``compute_qp_objective(state, dt)``: ``(A, b, mu)`` of its cost
+  ``||A u - b||^2 + mu ||u||^2`` with ``A = W J``, ``b = W r``, where ``r`` is the wanted
+  rate of change of ``e``: ``r = -gain * e / dt`` plus a feed-forward term when the target
+  moves, and ``mu = lm_damping * ||W e||^2`` (Levenberg-Marquardt).
+
+The velocity task :class:`BaseCommandTask` has no configuration error: its ``A`` selects
+``(v, omega)`` and ``b`` is the command.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from dynamoma.kinematics.rotations import FLIP_Z, rotation_distance
+
+__all__ = ["Task", "TcpPoseTask", "GazeTask", "BaseCommandTask", "PostureTask"]
+
+
+def _weights(weight: float | Sequence[float], dim: int, name: str) -> np.ndarray:
+    w = np.asarray(weight, dtype=float)
+    if w.ndim == 0:
+        w = np.full(dim, float(w))
+    if w.shape != (dim,):
+        raise ValueError(f"{name} weight must be a number or have shape ({dim},), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"{name} weight must be finite and >= 0, got {w}")
+    return w
+
+
+def _finite(x, shape: tuple[int, ...], what: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{what} contains NaN or inf")
+    return a
+
+
+_EYE3 = np.eye(3)
+
+
+def _det3(R: np.ndarray) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    x, y, z = v.tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(float(v @ v))
+
+
+def _scalar(x: float, what: str, lo: float = 0.0, hi: float = math.inf) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {x!r}") from None
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise ValueError(f"{what} must be in [{lo}, {hi}], got {x!r}")
+    return v
+
+
+class Task:
+    """Base class (see the module docstring). Subclasses set ``name`` and ``dim``."""
+
+    name = "task"
+    dim = 0
+
+    def __init__(self, weight: float | Sequence[float] = 1.0, gain: float = 1.0, lm_damping: float = 0.0) -> None:
+        self.set_weight(weight)
+        self.gain = _scalar(gain, f"{self.name} gain", 0.0, 1.0)
+        self.lm_damping = _scalar(lm_damping, f"{self.name} lm_damping")
+
+    def set_weight(self, weight: float | Sequence[float]) -> None:
+        """Cost weight(s), a number or one per error component, >= 0."""
+        self.weight = _weights(weight, self.dim, self.name)
+
+    # -- to implement -------------------------------------------------------------------
+    def compute_error(self, state) -> np.ndarray:
+        raise NotImplementedError
+
+    def compute_jacobian(self, state) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------
+    def error_and_jacobian(self, state) -> tuple[np.ndarray, np.ndarray]:
+        """Both at once (subclasses share work between them)."""
+        return self.compute_error(state), self.compute_jacobian(state)
+
+    def effective_weight(self, error: np.ndarray) -> np.ndarray:
+        """The weights used at this error (``weight``, unless a task adapts them)."""
+        return self.weight
+
+    def feedforward(self, state) -> np.ndarray | None:
+        """Rate of change of ``e`` that the target's own motion calls for (``None``: static)."""
+        return None
+
+    def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
+        """Wanted ``de/dt``: ``-gain * e / dt`` (+ feed-forward)."""
+        r = (-self.gain / dt) * error
+        return r if feedforward is None else r + feedforward
+
+    def compute_qp_objective(self, state, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(A, b, mu)``: this task's cost is ``||A u - b||^2 + mu ||u||^2``."""
+        e, J = self.error_and_jacobian(state)
+        r = self.target_rate(e, dt, self.feedforward(state))
+        w = self.effective_weight(e)
+        we = w * e
+        return w[:, None] * J, w * r, self.lm_damping * float(we @ we)
+
+    def accumulate(self, H: np.ndarray, g: np.ndarray, state, dt: float, weight_scale: float = 1.0) -> tuple[np.ndarray, float]:
+        """Add this task's cost (weights times ``weight_scale``) to the objective
+        ``1/2 u^T H u + g^T u`` in place: ``H += A^T A``, ``g -= A^T b`` (the QP's objective
+        is ``sum ||A u - b||^2`` halved). Returns ``(error, mu)``. Same terms as
+        :meth:`compute_qp_objective`, without intermediate copies."""
+        e, J = self.error_and_jacobian(state)
+        r = self.target_rate(e, dt, self.feedforward(state))
+        w = self.effective_weight(e)
+        if weight_scale != 1.0:
+            w = w * weight_scale
+        A = w[:, None] * J
+        H += A.T @ A
+        g -= A.T @ (w * r)
+        if self.lm_damping:
+            we = w * e
+            return e, self.lm_damping * float(we @ we)
+        return e, 0.0
+
+    def error_summary(self, error: np.ndarray) -> dict[str, float]:
+        """Scalar diagnostics of an error (for ``StepInfo.errors``)."""
+        return {self.name: _norm(error)}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(weight={self.weight.tolist()}, gain={self.gain}, lm_damping={self.lm_damping})"
+
+
+class TcpPoseTask(Task):
+    """Pose of a frame (the tcp) towards a target pose in the world.
+
+    Error ``e = [p - p*, log(R R*^T)]`` (world axes; ``log`` is the SO(3) log map, so
+    ``|e_rot|`` is the geodesic angle), Jacobian ``[J_lin; Jlog3(R R*^T)^T J_ang]``.
+    With ``symmetric=True`` the target rotation used is whichever of ``R*`` and
+    ``R* @ FLIP_Z`` (180 degrees about the approach axis +z) is closer to ``R``; the choice
+    switches only when the other is closer by ``flip_hysteresis`` rad, so it cannot chatter.
+    A target twist ``(v*, w*)`` (world) gives the feed-forward rate
+    ``[v*, Jlog3(R R*^T) w*]``. The feedback part ``-gain e / dt`` is scaled down as a
+    whole so that its linear part stays under ``max_linear_speed`` and its angular part
+    under ``max_angular_speed``.
+
+    Far from the target, orientation matters less than getting there: the orientation
+    weight is multiplied by ``orientation_far_scale`` when the position error exceeds
+    ``orientation_blend[1]`` (m), by 1 below ``orientation_blend[0]``, geometrically in
+    between. This lets the base turn round towards a far target without the arm winding
+    itself up to hold the tcp's orientation; it changes nothing once the tcp is close.
+    """
+
+    name = "tcp"
+    dim = 6
+
+    def __init__(
+        self,
+        frame: str = "tcp",
+        position_weight: float = 1.0,
+        orientation_weight: float = 0.5,
+        gain: float = 1.0,
+        lm_damping: float = 0.0,
+        symmetric: bool = False,
+        flip_hysteresis: float = 0.05,
+        max_linear_speed: float | None = None,
+        max_angular_speed: float | None = None,
+        orientation_far_scale: float = 1.0,
+        orientation_blend: tuple[float, float] = (0.3, 1.0),
+    ) -> None:
+        self.frame = frame
+        self.orientation_far_scale = _scalar(orientation_far_scale, "orientation_far_scale", 0.0, 1.0)
+        lo, hi = (float(x) for x in orientation_blend)
+        if not 0 <= lo < hi:
+            raise ValueError(f"orientation_blend must be (near, far) with 0 <= near < far, got {orientation_blend}")
+        self.orientation_blend = (lo, hi)
+        self.symmetric = bool(symmetric)
+        self.flip_hysteresis = _scalar(flip_hysteresis, "tcp flip_hysteresis")
+        self.max_linear_speed = None if max_linear_speed is None else _scalar(max_linear_speed, "max_linear_speed")
+        self.max_angular_speed = None if max_angular_speed is None else _scalar(max_angular_speed, "max_angular_speed")
+        super().__init__(1.0, gain, lm_damping)
+        self.set_weights(position_weight, orientation_weight)
+        self.target: np.ndarray | None = None
+        self.target_twist: np.ndarray | None = None
+        self.flipped = False
+        self.last_error: np.ndarray | None = None
+
+    def set_weights(self, position_weight: float, orientation_weight: float) -> None:
+        """Position (per m/s) and orientation (per rad/s) weights."""
+        p = _scalar(position_weight, "tcp position_weight")
+        o = _scalar(orientation_weight, "tcp orientation_weight")
+        self.position_weight, self.orientation_weight = p, o
+        self.weight = np.array([p, p, p, o, o, o])
+
+    def set_target(self, pose: np.ndarray, twist: np.ndarray | None = None, check: bool = True) -> None:
+        """Target 4x4 world pose, and optionally its twist ``[v (m/s), w (rad/s)]`` (world).
+        ``check=False`` skips the validation (for callers that validated already)."""
+        if not check:
+            self.target, self.target_twist = pose, twist
+            return
+        T = _finite(pose, (4, 4), "tcp target pose")
+        R = T[:3, :3]
+        if np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0:
+            raise ValueError("tcp target pose: the rotation block is not a rotation matrix")
+        self.target = T
+        self.target_twist = None if twist is None else _finite(twist, (6,), "tcp target twist")
+
+    def reset(self) -> None:
+        self.flipped = False
+
+    def far_factor(self, error: np.ndarray | None) -> float:
+        """0 (position error under ``orientation_blend[0]``) .. 1 (over ``[1]``), smoothstep."""
+        if error is None:
+            return 1.0
+        d = _norm(error[:3])
+        lo, hi = self.orientation_blend
+        if d <= lo:
+            return 0.0
+        z = min((d - lo) / (hi - lo), 1.0)
+        return z * z * (3.0 - 2.0 * z)
+
+    def effective_weight(self, error: np.ndarray) -> np.ndarray:
+        self.last_error = error
+        if self.orientation_far_scale == 1.0:
+            return self.weight
+        z = self.far_factor(error)
+        if z == 0.0:
+            return self.weight
+        w = self.weight.copy()
+        w[3:] *= self.orientation_far_scale**z if self.orientation_far_scale > 0 else 1.0 - z
+        return w
+
+    def _target_rotation(self, R: np.ndarray) -> np.ndarray:
+        Rt = self.target[:3, :3]
+        if not self.symmetric:
+            return Rt
+        Rf = Rt @ FLIP_Z
+        d0, d1 = rotation_distance(R, Rt), rotation_distance(R, Rf)
+        if self.flipped:
+            if d0 < d1 - self.flip_hysteresis:
+                self.flipped = False
+        elif d1 < d0 - self.flip_hysteresis:
+            self.flipped = True
+        return Rf if self.flipped else Rt
+
+    def _parts(self, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.target is None:
+            raise ValueError("TcpPoseTask has no target: call set_target(pose) first")
+        T = state.pose(self.frame)
+        R = T[:3, :3]
+        E = R @ self._target_rotation(R).T
+        e = np.empty(6)
+        e[:3] = T[:3, 3] - self.target[:3, 3]
+        e[3:] = pin.log3(E)
+        return e, E, T
+
+    def compute_error(self, state) -> np.ndarray:
+        return self._parts(state)[0]
+
+    def compute_jacobian(self, state) -> np.ndarray:
+        return self.error_and_jacobian(state)[1]
+
+    def error_and_jacobian(self, state) -> tuple[np.ndarray, np.ndarray]:
+        e, E, _ = self._parts(state)
+        J6 = state.jacobian(self.frame)
+        J = np.empty_like(J6)
+        J[:3] = J6[:3]
+        J[3:] = pin.Jlog3(E).T @ J6[3:]
+        self._E = E
+        return e, J
+
+    def feedforward(self, state) -> np.ndarray | None:
+        if self.target_twist is None:
+            return None
+        ff = np.empty(6)
+        ff[:3] = self.target_twist[:3]
+        ff[3:] = pin.Jlog3(self._E) @ self.target_twist[3:]
+        return ff
+
+    def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
+        r = (-self.gain / dt) * error
+        s = 1.0
+        if self.max_linear_speed is not None:
+            n = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            if n > self.max_linear_speed:
+                s = self.max_linear_speed / n
+        if self.max_angular_speed is not None:
+            n = math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5])
+            if n * s > self.max_angular_speed:
+                s = self.max_angular_speed / n
+        if s < 1.0:
+            r *= s
+        return r if feedforward is None else r + feedforward
+
+    def error_summary(self, error: np.ndarray) -> dict[str, float]:
+        a, b, c, d, e, f = error.tolist()
+        return {"tcp_position": math.sqrt(a * a + b * b + c * c), "tcp_orientation": math.sqrt(d * d + e * e + f * f)}
+
+
+class GazeTask(Task):
+    """Keep a world point near the optical axis (+z) of a camera frame.
+
+    With ``n`` the unit direction to the point in the camera frame and
+    ``theta = atan2(|n_xy|, n_z)`` its angle off the optical axis, the error is the 2-D
+    tangent vector ``e = theta * n_xy / |n_xy|`` (about ``n_xy`` near the axis; ``|e|`` is
+    the angle in radians, monotone up to 180 degrees, so a point behind the camera is
+    brought round rather than pushed away). Jacobian analytic (chain rule through
+    ``d = R_c^T (p - o_c)``), checked against finite differences in the tests. A point
+    velocity (``set_target(point, velocity)``) adds the feed-forward rate that cancels the
+    point's own motion.
+
+    Degenerate cases: a point within ``min_distance`` of the camera centre has no
+    direction: error and Jacobian are zero (``degenerate`` is set). Within 1e-3 rad of
+    straight behind the camera, the direction ``n_xy / |n_xy|`` is frozen (or +x when
+    undefined) and only the angle's own derivative is kept, which rotates the camera
+    round towards the point.
+    """
+
+    name = "gaze"
+    dim = 2
+    min_distance = 1e-6
+
+    def __init__(
+        self,
+        frame: str = "camera_optical",
+        weight: float = 0.3,
+        gain: float = 0.5,
+        lm_damping: float = 0.0,
+        max_angular_speed: float | None = None,
+    ) -> None:
+        super().__init__(weight, gain, lm_damping)
+        self.frame = frame
+        self.max_angular_speed = None if max_angular_speed is None else _scalar(max_angular_speed, "max_angular_speed")
+        self.point: np.ndarray | None = None
+        self.velocity: np.ndarray | None = None
+        self.degenerate = False
+        self._ff_map = np.zeros((2, 3))
+
+    def set_target(self, point: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """World point (m) to look at, and optionally its velocity (m/s, feed-forward)."""
+        self.point = _finite(point, (3,), "gaze point")
+        self.velocity = None if velocity is None else _finite(velocity, (3,), "gaze point velocity")
+
+    def _chain(self, state):
+        """``(e, M, Rc)`` with ``de = M dd`` for a change ``dd`` of the point in camera axes
+        (``None`` for M when degenerate)."""
+        if self.point is None:
+            raise ValueError("GazeTask has no target: call set_target(point) first")
+        T = state.pose(self.frame)
+        Rc = T[:3, :3]
+        dw = self.point - T[:3, 3]
+        d = Rc.T @ dw
+        r = math.sqrt(float(d @ d))
+        if r < self.min_distance:
+            self.degenerate = True
+            return np.zeros(2), None, Rc, dw
+        self.degenerate = False
+        n = d / r
+        Pn = (np.eye(3) - np.outer(n, n)) / r  # dn = Pn dd
+        nx, ny, c = n.tolist()
+        s = math.hypot(nx, ny)
+        theta = math.atan2(s, c)
+        if theta >= math.pi - 1e-3:  # straight behind: freeze the direction, keep d(theta) only
+            nhat = np.array([nx, ny]) / s if s > 1e-12 else np.array([1.0, 0.0])
+            dtheta = c * (nhat @ Pn[:2]) - s * Pn[2]
+            return theta * nhat, np.outer(nhat, dtheta), Rc, dw
+        if theta < 1e-4:
+            k, dk = 1.0 + theta * theta / 6.0, theta / 3.0
+        else:
+            k, dk = theta / s, (s - theta * c) / (s * s)
+        nxy = n[:2]
+        M = k * Pn[:2]
+        if s > 1e-12:
+            nhat = nxy / s
+            dtheta = c * (nhat @ Pn[:2]) - s * Pn[2]
+            M = M + np.outer(nxy, dk * dtheta)
+        return k * nxy, M, Rc, dw
+
+    def error_and_jacobian(self, state) -> tuple[np.ndarray, np.ndarray]:
+        e, M, Rc, dw = self._chain(state)
+        if M is None:
+            return e, np.zeros((2, state.robot.nu))
+        J6 = state.jacobian(self.frame)
+        # d(d)/du = -Rc^T (J_lin - [dw]x J_ang)
+        Jd = Rc.T @ (_skew(dw) @ J6[3:] - J6[:3])
+        self._ff_map = M @ Rc.T  # de = (M Rc^T) dp for a motion dp of the point
+        return e, M @ Jd
+
+    def feedforward(self, state) -> np.ndarray | None:
+        if self.velocity is None or self.degenerate:
+            return None
+        return -(self._ff_map @ self.velocity)
+
+    def compute_error(self, state) -> np.ndarray:
+        return self.error_and_jacobian(state)[0]
+
+    def compute_jacobian(self, state) -> np.ndarray:
+        return self.error_and_jacobian(state)[1]
+
+    def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
+        r = (-self.gain / dt) * error
+        if self.max_angular_speed is not None:
+            n = float(np.linalg.norm(r))
+            if n > self.max_angular_speed:
+                r *= self.max_angular_speed / n
+        return r if feedforward is None else r + feedforward
+
+    def error_summary(self, error: np.ndarray) -> dict[str, float]:
+        return {"gaze": _norm(error)}
+
+
+class BaseCommandTask(Task):
+    """Softly follow a commanded base velocity ``(v, omega)``.
+
+    A velocity task: cost ``||W (S u - u_cmd)||^2`` with ``S`` selecting ``(v, omega)``;
+    ``compute_jacobian`` returns ``S`` (the body-frame base twist ``(v, omega)`` produced by
+    ``u``). ``compute_error(state, u)`` is the residual ``S u - u_cmd`` of a command ``u``
+    (``u = 0`` if not given).
+    """
+
+    name = "base_command"
+    dim = 2
+
+    def __init__(self, weight: float | Sequence[float] = (0.3, 0.15)) -> None:
+        super().__init__(weight, gain=1.0, lm_damping=0.0)
+        self.command: np.ndarray | None = None
+
+    def set_target(self, command: np.ndarray) -> None:
+        """Commanded ``(v, omega)`` (m/s, rad/s)."""
+        self.command = _finite(command, (2,), "base command")
+
+    def compute_jacobian(self, state) -> np.ndarray:
+        S = np.zeros((2, state.robot.nu))
+        S[0, 0] = S[1, 1] = 1.0
+        return S
+
+    def error_and_jacobian(self, state):
+        return self.compute_error(state), self.compute_jacobian(state)
+
+    def compute_error(self, state, u: np.ndarray | None = None) -> np.ndarray:
+        if self.command is None:
+            raise ValueError("BaseCommandTask has no target: call set_target((v, omega)) first")
+        base = np.zeros(2) if u is None else np.asarray(u, dtype=float)[:2]
+        return base - self.command
+
+    def compute_qp_objective(self, state, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+        if self.command is None:
+            raise ValueError("BaseCommandTask has no target: call set_target((v, omega)) first")
+        w = self.weight
+        return w[:, None] * self.compute_jacobian(state), w * self.command, 0.0
+
+
+class PostureTask(Task):
+    """Arm joints towards a nominal posture: ``e = q_arm - q_nominal``, ``J = [0 | I]``.
+
+    The wanted rate ``-gain * e / dt`` is capped at ``max_speed`` (rad/s, norm over the
+    joints): a soft posture task biases the other tasks in proportion to the rate it asks
+    for, so a far-off posture is recovered slowly rather than pulled hard.
+    """
+
+    name = "posture"
+
+    def __init__(
+        self,
+        nominal: np.ndarray,
+        weight: float | Sequence[float] = 0.03,
+        gain: float = 0.02,
+        lm_damping: float = 0.0,
+        max_speed: float | None = None,
+    ) -> None:
+        nominal = np.asarray(nominal, dtype=float)
+        self.dim = int(nominal.shape[0]) if nominal.ndim == 1 else 0
+        super().__init__(weight, gain, lm_damping)
+        self.max_speed = None if max_speed is None else _scalar(max_speed, "posture max_speed")
+        self._J: np.ndarray | None = None
+        self.set_target(nominal)
+
+    def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
+        r = (-self.gain / dt) * error
+        if self.max_speed is not None:
+            n = _norm(r)
+            if n > self.max_speed:
+                r *= self.max_speed / n
+        return r if feedforward is None else r + feedforward
+
+    def set_target(self, nominal: np.ndarray) -> None:
+        """Nominal arm posture (rad, one per arm joint)."""
+        self.nominal = _finite(nominal, (self.dim,), "posture nominal")
+
+    def compute_error(self, state) -> np.ndarray:
+        q = state.q[state.robot.arm_slice]
+        if q.shape != self.nominal.shape:
+            raise ValueError(f"posture nominal has {self.nominal.size} joints, the arm has {q.size}")
+        return q - self.nominal
+
+    def accumulate(self, H, g, state, dt, weight_scale=1.0):
+        # J = [0 | I]: A^T A is diagonal on the arm block.
+        e = self.compute_error(state)
+        w = self.weight * weight_scale
+        w2 = w * w
+        n = self.dim
+        idx = np.arange(H.shape[0] - n, H.shape[0])
+        H[idx, idx] += w2
+        g[-n:] -= w2 * self.target_rate(e, dt)
+        if self.lm_damping:
+            we = w * e
+            return e, self.lm_damping * float(we @ we)
+        return e, 0.0
+
+    def compute_jacobian(self, state) -> np.ndarray:
+        nu = state.robot.nu
+        J = self._J
+        if J is None or J.shape[1] != nu:
+            J = np.zeros((self.dim, nu))
+            J[:, nu - self.dim :] = np.eye(self.dim)
+            self._J = J
+        return J
