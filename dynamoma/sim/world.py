@@ -44,7 +44,13 @@ class CameraFrame:
 
 
 class World:
-    """Robot and one object (mesh at ``object_mesh``, metres, density ``object_density``)."""
+    """Robot and one object (mesh at ``object_mesh``, metres, density ``object_density``).
+
+    The motion drives the object's *centre frame*: the mesh frame shifted to
+    ``object_center`` (mesh coordinates, m; e.g. its bounding-box centre), so that
+    heights and wander describe the middle of the object whatever the mesh origin.
+    :meth:`object_pose` returns the mesh frame's pose, the frame grasp annotations use.
+    """
 
     def __init__(
         self,
@@ -53,12 +59,16 @@ class World:
         object_density: float = 400.0,
         physics_dt: float = 0.002,
         gains: ActuatorGains = ActuatorGains(),
+        object_center: np.ndarray | None = None,
         render_size: tuple[int, int] | None = None,
     ) -> None:
         path = Path(object_mesh)
         if not path.is_file():
             raise FileNotFoundError(f"object mesh not found: {path}")
         self.robot = robot
+        self._T_center_mesh = np.eye(4)
+        if object_center is not None:
+            self._T_center_mesh[:3, 3] = -np.asarray(object_center, float)
         spec = build_scene(robot, gains)
         self._kv_over_kp = gains.arm_kv / gains.arm_kp
         spec.option.timestep = physics_dt
@@ -121,6 +131,11 @@ class World:
         T[:3, 3] = self.data.xpos[self._obj_body]
         return T
 
+    def object_center(self) -> np.ndarray:
+        """World position (m) of the object's centre frame (what the motion drives)."""
+        T = self.object_pose()
+        return T[:3, :3] @ -self._T_center_mesh[:3, 3] + T[:3, 3]
+
     def site_pose(self, role: str) -> np.ndarray:
         """4x4 world pose of the robot's frame with ``role`` (``tcp``, ``camera``, ...)."""
         sid = self.model.site(f"site_{role}").id
@@ -179,13 +194,16 @@ class World:
         self.data.qpos[self._base_qadr] = self._q_base
         mujoco.mj_forward(self.model, self.data)
 
+    def _mesh_pose(self, t: float) -> np.ndarray:
+        return self.motion.pose(t) @ self._T_center_mesh
+
     def _place_object(self, t: float) -> None:
-        T = self.motion.pose(t)
+        T = self._mesh_pose(t)
         self.data.qpos[self._obj_qadr : self._obj_qadr + 3] = T[:3, 3]
         self.data.qpos[self._obj_qadr + 3 : self._obj_qadr + 7] = matrix_to_quat(T[:3, :3], "wxyz")
         # Free-joint velocity: linear in world, angular in the body frame.
         h = 1e-3
-        Tn = self.motion.pose(t + h)
+        Tn = self._mesh_pose(t + h)
         self.data.qvel[self._obj_vadr : self._obj_vadr + 3] = (Tn[:3, 3] - T[:3, 3]) / h
         self.data.qvel[self._obj_vadr + 3 : self._obj_vadr + 6] = so3_log(T[:3, :3].T @ Tn[:3, :3]) / h
 

@@ -98,7 +98,7 @@
     <parent link="shoulder_link"/><child link="upper_arm_link"/>
     <origin xyz="0 0.13585 0" rpy="0 1.5707963267948966 0"/>
     <axis xyz="0 1 0"/>
-    <limit effort="150.0" lower="-3.14159265359" upper="0.0" velocity="3.15"/>
+    <limit effort="150.0" lower="-3.14159265359" upper="0.6" velocity="3.15"/>
   </joint>
   <link name="upper_arm_link">
     <inertial><origin xyz="0 0 0.28"/><mass value="8.393"/><inertia ixx="0.22689067591" ixy="0" ixz="0" iyy="0.22689067591" iyz="0" izz="0.0151074"/></inertial>
@@ -198,13 +198,14 @@
   <link name="tcp"/>
 
   <!-- ================= wrist RGB-D camera ================= -->
-  <!-- Offset 7.5 cm from the approach axis (along -x of tool0) and tilted 20 deg toward
-       it, so that the optical axis crosses the approach axis about 9 cm beyond the tcp.
+  <!-- On the wrist, 9 cm from the approach axis (along -x of tool0) and 2 cm behind the
+       flange, tilted 20 deg toward the axis: the optical axis crosses the approach axis
+       about 8 cm beyond the tcp, and an object held at the tcp is 0.17 m deep in view.
        Image "up" points away from the axis: with the fingers closing horizontally the
        camera sits above the gripper and its image is upright. -->
   <joint name="camera_mount" type="fixed">
     <parent link="tool0"/><child link="camera_link"/>
-    <origin xyz="-0.075 0 0.04" rpy="-0.3490658503988659 0 -1.5707963267948966"/>
+    <origin xyz="-0.09 0 -0.02" rpy="-0.3490658503988659 0 -1.5707963267948966"/>
   </joint>
   <link name="camera_link">
     <inertial><mass value="0.1"/><inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>
