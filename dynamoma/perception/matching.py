@@ -1,0 +1,106 @@
+"""Grasp-pose matching for the GraspSR metric.
+
+A tcp pose *matches* an object's dense annotations when some annotated grasp, moved by
+the object's pose, is within ``pos_tol`` (m) and ``rot_tol`` (rad) of it, the rotation
+distance being symmetric under the 180-degree flip about the approach axis
+(:func:`dynamoma.kinematics.rotations.grasp_rotation_distance`).
+
+The *nearest* annotated grasp is the one minimising ``max(dp / pos_tol, dr / rot_tol)``:
+the pose matches exactly when that value is <= 1, and the reported ``position_error`` and
+``rotation_error`` are that grasp's. One query against a few thousand grasps is a few
+vectorised numpy operations (about 0.6 ms against 10,000 grasps here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamoma.kinematics.rotations import invert_transform
+from dynamoma.perception.grasps import GraspSet
+
+__all__ = ["GraspMatch", "GraspMatcher", "symmetric_rotation_distances"]
+
+
+def symmetric_rotation_distances(R_set: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Geodesic distances (rad) from ``R`` (3, 3) to each of ``R_set`` (N, 3, 3), taking
+    the smaller of ``R_i`` and ``R_i @ FLIP_Z``."""
+    d = np.einsum("nij,ij->nj", np.asarray(R_set, float), np.asarray(R, float))  # column dots (N, 3)
+    tr = np.maximum(d.sum(1), d[:, 2] - d[:, 0] - d[:, 1])
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
+@dataclass(frozen=True)
+class GraspMatch:
+    """Result of :meth:`GraspMatcher.match`: ``index`` of the nearest annotated grasp
+    (-1 if there are none), its ``position_error`` (m) and ``rotation_error`` (rad), the
+    normalised distance ``max(dp/pos_tol, dr/rot_tol)`` and ``success`` (<= 1)."""
+
+    index: int
+    position_error: float
+    rotation_error: float
+    normalized: float
+    success: bool
+
+
+class GraspMatcher:
+    """Nearest-annotated-grasp queries for one object.
+
+    ``grasps``: the object's annotations in the object frame (e.g.
+    ``load_annotations(name).grasps``).
+    """
+
+    def __init__(self, grasps: GraspSet, pos_tol: float = 0.10, rot_tol: float = np.radians(10.0)) -> None:
+        if pos_tol <= 0 or rot_tol <= 0:
+            raise ValueError("pos_tol and rot_tol must be positive")
+        self.grasps = grasps
+        self.pos_tol = float(pos_tol)
+        self.rot_tol = float(rot_tol)
+        self._p = np.ascontiguousarray(grasps.positions)
+        self._R = np.ascontiguousarray(grasps.rotations)
+
+    @classmethod
+    def for_object(cls, name: str, cache_dir=None, seed: int = 0, **kwargs) -> "GraspMatcher":
+        """Matcher over a registry object's cached annotations (built on a cache miss)."""
+        from dynamoma.perception.annotations import load_annotations
+
+        return cls(load_annotations(name, cache_dir=cache_dir, seed=seed).grasps, **kwargs)
+
+    def __len__(self) -> int:
+        return len(self.grasps)
+
+    def distances(self, T_world_tcp: np.ndarray, T_world_object: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Position (m) and symmetric rotation (rad) distances (N,) to every annotated grasp.
+
+        ``T_world_tcp``: the tcp pose; ``T_world_object``: the object's pose (identity if
+        ``None``, i.e. the tcp pose is already in the object frame).
+        """
+        T = np.asarray(T_world_tcp, float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("T_world_tcp must be a finite 4x4 transform")
+        if T_world_object is not None:
+            T = invert_transform(np.asarray(T_world_object, float)) @ T
+        dp = np.linalg.norm(self._p - T[:3, 3], axis=1)
+        dr = symmetric_rotation_distances(self._R, T[:3, :3])
+        return dp, dr
+
+    def match(self, T_world_tcp: np.ndarray, T_world_object: np.ndarray | None = None,
+              pos_tol: float | None = None, rot_tol: float | None = None) -> GraspMatch:
+        """The nearest annotated grasp (see the module docstring) and whether it matches."""
+        pt = self.pos_tol if pos_tol is None else float(pos_tol)
+        rt = self.rot_tol if rot_tol is None else float(rot_tol)
+        if len(self) == 0:
+            T = np.asarray(T_world_tcp, float)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError("T_world_tcp must be a finite 4x4 transform")
+            return GraspMatch(-1, float("inf"), float("inf"), float("inf"), False)
+        dp, dr = self.distances(T_world_tcp, T_world_object)
+        norm = np.maximum(dp / pt, dr / rt)
+        i = int(np.argmin(norm))
+        return GraspMatch(i, float(dp[i]), float(dr[i]), float(norm[i]), bool(norm[i] <= 1.0))
+
+    def success(self, T_world_tcp: np.ndarray, T_world_object: np.ndarray | None = None,
+                pos_tol: float | None = None, rot_tol: float | None = None) -> bool:
+        """GraspSR test: some annotated grasp within ``pos_tol`` and ``rot_tol``."""
+        return self.match(T_world_tcp, T_world_object, pos_tol, rot_tol).success
