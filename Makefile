@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(VENV)/bin/dynamoma info
 	$(VENV)/bin/dynamoma render --out out/robot.png
+	$(PY) examples/handover.py --out out/handover
 
 test: $(STAMP)
 	$(PY) -m pytest -q

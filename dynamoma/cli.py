@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -127,6 +128,27 @@ def _build_grasps(args: argparse.Namespace) -> int:
     return 0
 
 
+def _benchmark(args: argparse.Namespace) -> int:
+    from dynamoma.sim.runner import BENCHMARK_SETTINGS, run_benchmark
+    from dynamoma.sim.scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    settings = BENCHMARK_SETTINGS if args.setting == "all" else (args.setting,)
+    controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
+    from dynamoma.agents import AGENTS
+
+    unknown = [c for c in controllers if c not in AGENTS]
+    if unknown:
+        raise ValueError(f"unknown controller(s) {unknown}; known: {sorted(AGENTS)}")
+    if args.trials < 1:
+        raise ValueError("--trials must be at least 1")
+    run_benchmark(
+        settings, controllers, args.trials, seed_offset=args.seed_offset, workers=args.workers,
+        scenario=scenario, grasp_source=args.grasp_source, cache_dir=args.cache, json_path=args.json,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dynamoma", description="Mobile manipulation of moving objects.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -147,6 +169,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", help="also write the figures to this JSON file")
     s.set_defaults(func=_bench_qp)
+
+    s = sub.add_parser("benchmark", help="run the DOMM benchmark (paper Table 1 layout)")
+    s.add_argument("--setting", default="all", choices=["frontal", "lateral", "chasing", "handover_easy", "handover_hard", "all"])
+    s.add_argument("--controller", default="reactive", help="one or more of reactive, lin, kf, oracle (comma-separated)")
+    s.add_argument("--trials", type=int, default=200)
+    s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets")
+    s.add_argument("--seed-offset", type=int, default=0)
+    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)))
+    s.add_argument("--grasp-source", default="camera", choices=["camera", "annotations"],
+                   help="camera: render depth and run the detector; annotations: faster, no rendering")
+    s.add_argument("--cache", help="grasp annotation cache folder")
+    s.add_argument("--json", help="write aggregate and per-trial records here")
+    s.set_defaults(func=_benchmark)
 
     s = sub.add_parser("build-grasps", help="compute and cache dense grasp annotations of YCB objects")
     s.add_argument("objects", nargs="*", help="object names (default: all)")

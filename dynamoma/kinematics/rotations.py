@@ -212,9 +212,15 @@ def grasp_rotation_distance(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Rotation distance (rad) between two parallel-jaw grasps, symmetric about approach +z.
 
     ``min(d(Ra, Rb), d(Ra, Rb @ Rz(pi)))``: a grasp and its 180-degree flip about the
-    approach axis are the same grasp.
+    approach axis are the same grasp. Batches broadcast.
     """
-    return np.minimum(rotation_distance(Ra, Rb), rotation_distance(Ra, np.asarray(Rb) @ FLIP_Z))
+    Ra = _as_float(Ra, "Ra", (3, 3))
+    Rb = _as_float(Rb, "Rb", (3, 3))
+    # Column dot products c_i = Ra[:, i] . Rb[:, i]: trace(Ra^T Rb) = c0 + c1 + c2 and
+    # the flip negates the first two columns: trace(Ra^T Rb Rz(pi)) = c2 - c0 - c1.
+    c = np.sum(Ra * Rb, axis=-2)
+    tr = np.maximum(c.sum(-1), c[..., 2] - c[..., 0] - c[..., 1])
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
 def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import invert_transform
+from dynamoma.kinematics.rotations import grasp_rotation_distance, invert_transform
 from dynamoma.perception.grasps import GraspSet
 
 __all__ = ["GraspMatch", "GraspMatcher", "symmetric_rotation_distances"]
@@ -26,9 +26,7 @@ __all__ = ["GraspMatch", "GraspMatcher", "symmetric_rotation_distances"]
 def symmetric_rotation_distances(R_set: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Geodesic distances (rad) from ``R`` (3, 3) to each of ``R_set`` (N, 3, 3), taking
     the smaller of ``R_i`` and ``R_i @ FLIP_Z``."""
-    d = np.einsum("nij,ij->nj", np.asarray(R_set, float), np.asarray(R, float))  # column dots (N, 3)
-    tr = np.maximum(d.sum(1), d[:, 2] - d[:, 0] - d[:, 1])
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    return grasp_rotation_distance(np.asarray(R_set, float), np.asarray(R, float)[None])
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ class LinearExtrapolation:
 
     horizon: int = 8
     dt: float = 0.1
-    window: int = 5
+    window: int = 10
 
     def predict(self, history: History) -> Prediction:
         _check(history)

@@ -11,6 +11,8 @@ episode that never triggers, which counts as a failure of every metric):
   pose), a grasp and its 180-degree flip about the approach axis being the same grasp.
   Both tolerances must hold for the *same* annotated grasp.
 * Strict GraspSR: the same with 0.03 m.
+
+  Both are computed with :class:`dynamoma.perception.matching.GraspMatcher`.
 * EStep: mean episode length over all trials, failures counted as ``max_steps`` (900).
 """
 
@@ -22,9 +24,9 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from dynamoma.kinematics.robot import CameraIntrinsics
-from dynamoma.kinematics.rotations import grasp_rotation_distance, invert_transform
+from dynamoma.kinematics.rotations import invert_transform
 
-__all__ = ["MetricConfig", "gaze_success", "grasp_errors", "grasp_success", "effective_step", "success_rate"]
+__all__ = ["MetricConfig", "gaze_success", "effective_step", "success_rate"]
 
 
 @dataclass(frozen=True)
@@ -55,25 +57,6 @@ def gaze_success(
     half_x = np.tan(np.radians(intrinsics.fovx_deg) / 2.0)
     half_y = np.tan(np.radians(intrinsics.fovy_deg) / 2.0)
     return bool(abs(x) <= z * half_x and abs(y) <= z * half_y and np.linalg.norm(p[:3]) <= max_range)
-
-
-def grasp_errors(T_tcp: np.ndarray, grasps_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Position (m) and symmetric rotation (rad) errors of a tcp pose to each grasp (N x 4 x 4)."""
-    G = np.asarray(grasps_world, float)
-    if G.ndim != 3 or G.shape[1:] != (4, 4):
-        raise ValueError(f"grasps must be N x 4 x 4, got {G.shape}")
-    T = np.asarray(T_tcp, float)
-    dp = np.linalg.norm(G[:, :3, 3] - T[:3, 3], axis=1)
-    dr = grasp_rotation_distance(T[None, :3, :3], G[:, :3, :3])
-    return dp, dr
-
-
-def grasp_success(T_tcp: np.ndarray, grasps_world: np.ndarray, pos_tol: float, rot_tol_deg: float) -> bool:
-    """True if one annotated grasp is within both ``pos_tol`` (m) and ``rot_tol_deg`` (deg)."""
-    if len(grasps_world) == 0:
-        return False
-    dp, dr = grasp_errors(T_tcp, grasps_world)
-    return bool(np.any((dp <= pos_tol) & (dr <= np.radians(rot_tol_deg))))
 
 
 def effective_step(steps: Iterable[int], successes: Iterable[bool], max_steps: int = 900) -> float:

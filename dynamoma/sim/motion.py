@@ -57,12 +57,13 @@ class ObjectMotion:
             s = _min_jerk(t / self.approach_time)
             p = self.start + (self.meet_point - self.start) * s[..., None]
             if self.setting == "handover_hard":
-                # After reaching the robot the person backs off and sways side to side.
+                # The person sways the object side to side all along (ramping in over the
+                # first second) and, once at arm's length, backs off again.
                 after = np.clip(t - self.approach_time, 0.0, None)
                 retreat = np.minimum(0.3 * self.speed * after, 0.6)
                 p = p - self.direction * retreat[..., None]
-                ramp = np.clip(after / 1.0, 0.0, 1.0)
-                sway = self.sway_amp * ramp * np.sin(2 * np.pi * self.sway_freq * after)
+                ramp = np.clip(t / 1.0, 0.0, 1.0)
+                sway = self.sway_amp * ramp * np.sin(2 * np.pi * self.sway_freq * t)
                 p = p + normal * sway[..., None]
         else:
             p = self.start + self.direction * (self.speed * t)[..., None]
@@ -120,7 +121,8 @@ def sample_motion(scenario: Scenario, rng: np.random.Generator) -> ObjectMotion:
         bearing = rng.uniform(-spread, spread)
         start = np.array([dist * math.cos(bearing), dist * math.sin(bearing), height])
         heading = math.pi + bearing
-        reach = rng.uniform(0.75, 0.9)  # m from the base, inside the arm's comfortable reach
+        # m from the base: inside the arm's comfortable reach (easy) or at its edge (hard)
+        reach = rng.uniform(0.75, 0.9) if sc.setting == "handover_easy" else rng.uniform(1.0, 1.2)
         meet = np.array([reach * math.cos(bearing), reach * math.sin(bearing), height - rng.uniform(0.0, 0.1)])
         approach_time = float(np.linalg.norm(meet - start) / speed)
     direction = np.array([math.cos(heading), math.sin(heading), 0.0])

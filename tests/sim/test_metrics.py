@@ -3,7 +3,9 @@ import pytest
 
 from dynamoma.kinematics import RobotModel
 from dynamoma.kinematics.rotations import FLIP_Z, make_transform, so3_exp
-from dynamoma.sim.metrics import MetricConfig, effective_step, gaze_success, grasp_success, success_rate
+from dynamoma.perception.grasps import GraspSet
+from dynamoma.perception.matching import GraspMatcher
+from dynamoma.sim.metrics import MetricConfig, effective_step, gaze_success, success_rate
 
 
 @pytest.fixture(scope="module")
@@ -29,24 +31,28 @@ def test_gaze_in_view_behind_far_and_outside_fov(robot):
 
 def test_grasp_success_thresholds_and_symmetry():
     rng = np.random.default_rng(0)
-    grasps = np.stack([make_transform(so3_exp(rng.normal(size=3)), rng.normal(size=3)) for _ in range(50)])
+    T_all = np.stack([make_transform(so3_exp(rng.normal(size=3)), rng.normal(size=3)) for _ in range(50)])
     cfg = MetricConfig()
-    T = grasps[17].copy()
-    assert grasp_success(T, grasps, cfg.grasp_pos_tol, cfg.grasp_rot_tol_deg)
+    tol = dict(pos_tol=cfg.grasp_pos_tol, rot_tol=np.radians(cfg.grasp_rot_tol_deg))
+    matcher = GraspMatcher(GraspSet(T_all, np.ones(50), np.full(50, 0.05)), **tol)
+    one = GraspMatcher(GraspSet(T_all[17:18], np.ones(1), np.full(1, 0.05)), **tol)
+    T_obj = make_transform(so3_exp([0.1, 0.2, 0.3]), [1.0, 0.5, 0.8])
+    T = T_obj @ T_all[17]
+    assert matcher.success(T, T_obj) and matcher.match(T, T_obj).index == 17
     T_flip = T.copy()
     T_flip[:3, :3] = T[:3, :3] @ FLIP_Z
-    assert grasp_success(T_flip, grasps, cfg.grasp_pos_tol, cfg.grasp_rot_tol_deg)
+    assert matcher.success(T_flip, T_obj)
     far = T.copy()
     far[:3, 3] += [0.2, 0, 0]
-    assert not grasp_success(far, grasps[17:18], cfg.grasp_pos_tol, cfg.grasp_rot_tol_deg)
+    assert not one.success(far, T_obj)
     near = T.copy()
     near[:3, 3] += [0.05, 0, 0]
-    assert grasp_success(near, grasps[17:18], cfg.grasp_pos_tol, cfg.grasp_rot_tol_deg)
-    assert not grasp_success(near, grasps[17:18], cfg.strict_pos_tol, cfg.grasp_rot_tol_deg)
+    assert one.success(near, T_obj) and one.match(near, T_obj).position_error == pytest.approx(0.05)
+    assert not one.success(near, T_obj, pos_tol=cfg.strict_pos_tol)
     turned = T.copy()
     turned[:3, :3] = T[:3, :3] @ so3_exp([0, np.radians(12), 0])
-    assert not grasp_success(turned, grasps[17:18], cfg.grasp_pos_tol, cfg.grasp_rot_tol_deg)
-    assert not grasp_success(T, np.zeros((0, 4, 4)), 0.1, 10)
+    assert not one.success(turned, T_obj)
+    assert not GraspMatcher(GraspSet.empty()).success(T, T_obj)
 
 
 def test_estep_and_rates():

@@ -47,10 +47,11 @@ def test_handover_easy_holds_and_hard_backs_off_and_sways():
     assert np.linalg.norm(easy.position(t_meet + 3.0)[:2]) < 1.0
     assert np.linalg.norm(easy.position(t_meet + 3.0) - easy.position(t_meet + 1.0)) < 0.05
     hard = sample_motion(preset("handover_hard"), np.random.default_rng(0))
+    normal = np.array([-hard.direction[1], hard.direction[0], 0])
+    assert np.ptp(hard.position(np.linspace(0.0, 2.5, 200)) @ normal) > 0.15  # sways from the start
     ts = hard.approach_time + np.linspace(1.0, 6.0, 200)
     p = hard.position(ts)
-    normal = np.array([-hard.direction[1], hard.direction[0], 0])
-    assert np.ptp(p @ normal) > 0.15  # sways side to side
+    assert np.ptp(p @ normal) > 0.15  # and while backing off
     assert np.linalg.norm(p[-1, :2]) > np.linalg.norm(hard.position(hard.approach_time)[:2]) + 0.1
 
 

@@ -1,0 +1,6 @@
+"""Agents: map a DOMM observation to the whole-body controller's targets (no simulator
+imports, so they drive a real robot given the same observation)."""
+
+from dynamoma.agents.model_based import AGENTS, GraspAgent, TriggerRule, make_agent
+
+__all__ = ["AGENTS", "GraspAgent", "TriggerRule", "make_agent"]
