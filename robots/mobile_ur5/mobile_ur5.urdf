@@ -198,14 +198,14 @@
   <link name="tcp"/>
 
   <!-- ================= wrist RGB-D camera ================= -->
-  <!-- On the wrist, 9 cm from the approach axis (along -x of tool0) and 2 cm behind the
-       flange, tilted 20 deg toward the axis: the optical axis crosses the approach axis
-       about 8 cm beyond the tcp, and an object held at the tcp is 0.17 m deep in view.
+  <!-- On the wrist, 10 cm from the approach axis (along -x of tool0) and 2 cm behind the
+       flange, tilted 12 deg toward the axis: the palm covers only the bottom sixth of the
+       image, and an object held at the tcp is in view, 0.17 m deep and 22 deg off axis.
        Image "up" points away from the axis: with the fingers closing horizontally the
        camera sits above the gripper and its image is upright. -->
   <joint name="camera_mount" type="fixed">
     <parent link="tool0"/><child link="camera_link"/>
-    <origin xyz="-0.09 0 -0.02" rpy="-0.3490658503988659 0 -1.5707963267948966"/>
+    <origin xyz="-0.10 0 -0.02" rpy="-0.20943951023931956 0 -1.5707963267948966"/>
   </joint>
   <link name="camera_link">
     <inertial><mass value="0.1"/><inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>
