@@ -121,6 +121,12 @@ def _bench_qp(args: argparse.Namespace) -> int:
     return bench_main(steps=args.steps, json_path=args.json, seed=args.seed)
 
 
+def _bench_env(args: argparse.Namespace) -> int:
+    from dynamoma.sim.bench import main as bench_main
+
+    return bench_main(steps=args.steps, setting=args.setting, json_path=args.json)
+
+
 def _build_grasps(args: argparse.Namespace) -> int:
     from dynamoma.perception.annotations import build_cache
 
@@ -182,6 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cache", help="grasp annotation cache folder")
     s.add_argument("--json", help="write aggregate and per-trial records here")
     s.set_defaults(func=_benchmark)
+
+    s = sub.add_parser("bench-env", help="environment steps per second with and without the camera")
+    s.add_argument("--steps", type=int, default=300)
+    s.add_argument("--setting", default="lateral")
+    s.add_argument("--json", help="also write the figures to this JSON file")
+    s.set_defaults(func=_bench_env)
 
     s = sub.add_parser("build-grasps", help="compute and cache dense grasp annotations of YCB objects")
     s.add_argument("objects", nargs="*", help="object names (default: all)")
