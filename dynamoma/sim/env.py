@@ -13,8 +13,8 @@ Observation (a dict of numpy arrays; ground truth is only in ``info``):
 * ``q`` (10) robot configuration; ``tcp_pose``, ``camera_pose`` (4x4, world);
 * ``object_pose`` (4x4): the object's mesh-frame pose with observation noise, and
   ``object_position`` (3): its observed centre (the bounding-box centre of the mesh);
-  ``object_visible``: the target covers at least one pixel (camera mode) / is in the
-  camera frustum (no-camera mode);
+  ``object_visible``: the target covers at least one pixel (camera mode) / at least
+  10 % of its surface is in the camera frustum (annotations mode);
 * ``depth`` (H x W, m) and ``mask`` (H x W) of the wrist camera (camera mode only);
 * ``candidates`` (N x 10: 9-D pose + score, world) with ``candidates_mask``: this
   frame's raw grasp candidates;
@@ -289,7 +289,7 @@ class DommEnv(gym.Env):
         R = so3_exp(rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3)) @ T_true[:3, :3]
         return make_transform(R, T_true[:3, 3] + rng.normal(0.0, sc.obs_position_noise, 3))
 
-    def _candidates(self, T_cam: np.ndarray, T_obj: np.ndarray, p_center: np.ndarray) -> tuple[GraspSet, dict]:
+    def _candidates(self, T_cam: np.ndarray, T_obj: np.ndarray) -> tuple[GraspSet, dict]:
         extra: dict[str, np.ndarray] = {}
         if self.grasp_source == "camera":
             t0 = time.perf_counter()
@@ -304,7 +304,7 @@ class DommEnv(gym.Env):
         # approach from the camera's side, ranked by score x alignment of their approach
         # axis with the line of sight, the best MAX_CANDIDATES with position noise.
         t0 = time.perf_counter()
-        visible = gaze_success(T_cam, p_center, self.robot.camera, max_range=self.robot.camera.far)
+        visible = gaze_success(T_cam, self.world.object_points(50), self.robot.camera, max_range=self.robot.camera.far)
         extra = {"visible": visible}
         ann = self.annotations(self.object_name)
         if not visible or len(ann) == 0:
@@ -330,7 +330,7 @@ class DommEnv(gym.Env):
         T_obj = self._observed_object_pose(T_obj_true)
         # The observed centre moves with the observed pose (same noise).
         p_center = T_obj[:3, :3] @ -w._T_center_mesh[:3, 3] + T_obj[:3, 3]
-        grasps, extra = self._candidates(T_cam, T_obj_true, w.object_center())
+        grasps, extra = self._candidates(T_cam, T_obj_true)
         t0 = time.perf_counter()
         fused = self.fusion.update(grasps, T_world_object=T_obj)
         self._timing["perception"] += time.perf_counter() - t0
@@ -380,7 +380,9 @@ class DommEnv(gym.Env):
         T_tcp = self.robot.pose(self.robot.frames.tcp, q)
         T_cam = self.robot.pose(self.robot.frames.camera)
         T_obj = w.object_pose()
-        gaze = triggered and gaze_success(T_cam, w.object_center(), self.robot.camera, cfg.gaze_range)
+        gaze = triggered and gaze_success(
+            T_cam, w.object_points(), self.robot.camera, cfg.gaze_range, cfg.gaze_min_fraction
+        )
         matcher = self.matcher(self.object_name)
         m = matcher.match(T_tcp, T_obj)
         strict = matcher.success(T_tcp, T_obj, pos_tol=cfg.strict_pos_tol)

@@ -3,9 +3,9 @@
 All are evaluated at the moment the grasp is triggered (or at the episode limit for an
 episode that never triggers, which counts as a failure of every metric):
 
-* GazeSR: the object's centre is inside the wrist camera's view frustum (both angular
-  half-fields, in front of the camera beyond the near plane) and within ``gaze_range``
-  (0.5 m) of the camera.
+* GazeSR: the wrist camera observes the object: at least ``gaze_min_fraction`` (10 %)
+  of its surface points are inside the view frustum (beyond the near plane), and the
+  object is within ``gaze_range`` (0.5 m) of the camera.
 * GraspSR: the tcp pose is within ``grasp_pos_tol`` (0.10 m) and ``grasp_rot_tol_deg``
   (10 deg) of at least one densely annotated grasp of the object (moved by the object's
   pose), a grasp and its 180-degree flip about the approach axis being the same grasp.
@@ -34,6 +34,7 @@ class MetricConfig:
     """Thresholds of the DOMM metrics (m, degrees)."""
 
     gaze_range: float = 0.5
+    gaze_min_fraction: float = 0.1
     grasp_pos_tol: float = 0.10
     grasp_rot_tol_deg: float = 10.0
     strict_pos_tol: float = 0.03
@@ -42,21 +43,28 @@ class MetricConfig:
 
 def gaze_success(
     T_world_camera: np.ndarray,
-    p_object: np.ndarray,
+    points: np.ndarray,
     intrinsics: CameraIntrinsics,
     max_range: float = 0.5,
+    min_fraction: float = 0.1,
 ) -> bool:
-    """Whether the point ``p_object`` (world, m) is in view and within ``max_range`` m.
+    """Whether the camera observes the object: at least ``min_fraction`` of its surface
+    ``points`` (N x 3, world, m; a single point is allowed) are inside the view frustum
+    beyond the near plane, and their centroid is within ``max_range`` m of the camera.
 
     ``T_world_camera`` is the OpenCV optical frame's pose (z forward, x right, y down).
+    Occlusion is not modelled: the object is near the gripper, in front of everything else.
     """
-    p = invert_transform(np.asarray(T_world_camera, float)) @ np.append(np.asarray(p_object, float), 1.0)
-    x, y, z = p[:3]
-    if z <= intrinsics.near:
+    P = np.atleast_2d(np.asarray(points, float))
+    Tc = invert_transform(np.asarray(T_world_camera, float))
+    p = P @ Tc[:3, :3].T + Tc[:3, 3]
+    if np.linalg.norm(p.mean(axis=0)) > max_range:
         return False
+    x, y, z = p.T
     half_x = np.tan(np.radians(intrinsics.fovx_deg) / 2.0)
     half_y = np.tan(np.radians(intrinsics.fovy_deg) / 2.0)
-    return bool(abs(x) <= z * half_x and abs(y) <= z * half_y and np.linalg.norm(p[:3]) <= max_range)
+    inside = (z > intrinsics.near) & (np.abs(x) <= z * half_x) & (np.abs(y) <= z * half_y)
+    return bool(inside.mean() >= min_fraction)
 
 
 def effective_step(steps: Iterable[int], successes: Iterable[bool], max_steps: int = 900) -> float:

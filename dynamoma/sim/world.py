@@ -136,6 +136,16 @@ class World:
         T = self.object_pose()
         return T[:3, :3] @ -self._T_center_mesh[:3, 3] + T[:3, 3]
 
+    def object_points(self, n: int = 200) -> np.ndarray:
+        """``n`` of the object mesh's vertices (fixed subset), in the world frame (m)."""
+        m = self.model
+        mid = m.geom_dataid[self._obj_geom]
+        V = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+        V = V[:: max(1, len(V) // n)]
+        # Mesh vertices are stored in the geom's frame.
+        R_g = self.data.geom_xmat[self._obj_geom].reshape(3, 3)
+        return V @ R_g.T + self.data.geom_xpos[self._obj_geom]
+
     def site_pose(self, role: str) -> np.ndarray:
         """4x4 world pose of the robot's frame with ``role`` (``tcp``, ``camera``, ...)."""
         sid = self.model.site(f"site_{role}").id

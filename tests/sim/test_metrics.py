@@ -27,6 +27,11 @@ def test_gaze_in_view_behind_far_and_outside_fov(robot):
     assert not gaze_success(T_cam, origin + 0.3 * axis + 0.3 * np.tan(np.radians(31)) * side, cam)
     # The tcp of the ready posture is in view of the wrist camera.
     assert gaze_success(T_cam, robot.pose("tcp", q)[:3, 3] + 0.05 * robot.pose("tcp", q)[:3, 2], cam)
+    # An object half in view is observed; one with only 8 % of its points in view is not.
+    inside = origin + 0.3 * axis + np.random.default_rng(0).normal(0, 0.01, (50, 3))
+    outside = origin - 0.3 * axis + np.zeros((50, 3))
+    assert gaze_success(T_cam, np.vstack([inside, outside]), cam, max_range=1.0)
+    assert not gaze_success(T_cam, np.vstack([inside[:4], outside[:46]]), cam, max_range=1.0)
 
 
 def test_grasp_success_thresholds_and_symmetry():
