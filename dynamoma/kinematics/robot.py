@@ -167,8 +167,13 @@ class RobotModel:
                 raise ValueError(f"{path.name}: frame {name!r} (role {role!r}) not in the URDF")
         self.arm_joints = tuple(arm_joints)
         self.gripper_joints = tuple(gripper_joints)
-        self._arm_iq, self._arm_iv = self._joint_indices(self.arm_joints, "arm")
-        self._grip_iq, _ = self._joint_indices(self.gripper_joints, "gripper")
+        arm_iq, arm_iv = self._joint_indices(self.arm_joints, "arm")
+        grip_iq, _ = self._joint_indices(self.gripper_joints, "gripper")
+        self._arm_iq, self._arm_iv = np.array(arm_iq, dtype=np.int64), np.array(arm_iv, dtype=np.int64)
+        self._grip_iq = np.array(grip_iq, dtype=np.int64)
+        # Tangent columns of u = [v, omega, arm]: the planar joint's vx and omega, the arm.
+        self._u_columns = np.array([0, 2, *arm_iv], dtype=np.int64)
+        self._pin_neutral = pin.neutral(self.model)
         self.n_arm = len(self.arm_joints)
         self.nq = 3 + self.n_arm + 1
         self.nu = 2 + self.n_arm
@@ -178,12 +183,7 @@ class RobotModel:
         self.arm_lower = np.array(lo, dtype=float)
         self.arm_upper = np.array(hi, dtype=float)
         self.arm_velocity_limit = np.array(self.model.velocityLimit[self._arm_iv], dtype=float)
-        if self.gripper_joints:
-            self.gripper_max = float(
-                sum(self.model.upperPositionLimit[i] for i in self._grip_iq)
-            )
-        else:
-            self.gripper_max = 0.0
+        self.gripper_max = float(self.model.upperPositionLimit[self._grip_iq].sum())
         neutral_arm = np.clip(np.zeros(self.n_arm), self.arm_lower, self.arm_upper)
         self._neutral = np.concatenate([np.zeros(3), neutral_arm, [0.0]])
         if ready is None:
@@ -298,10 +298,10 @@ class RobotModel:
     def to_pinocchio(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
         """Pinocchio configuration ``[x, y, cos, sin, ..., fingers]`` of ``q``."""
         q = self.check_q(q)
-        qp = pin.neutral(self.model)
+        qp = self._pin_neutral.copy()
         qp[:4] = q[0], q[1], math.cos(q[2]), math.sin(q[2])
-        qp[self._arm_iq] = q[self.arm_slice]
-        if self._grip_iq:
+        qp[self._arm_iq] = q[3 : 3 + self.n_arm]
+        if len(self._grip_iq):
             qp[self._grip_iq] = q[-1] / len(self._grip_iq)
         return qp
 
@@ -312,9 +312,7 @@ class RobotModel:
         ``S`` is constant: ``vx = v``, ``vy = 0`` (no lateral slip), fingers zero.
         """
         S = np.zeros((self.model.nv, self.nu))
-        S[0, 0] = 1.0
-        S[2, 1] = 1.0
-        S[self._arm_iv, np.arange(2, self.nu)] = 1.0
+        S[self._u_columns, np.arange(self.nu)] = 1.0
         return S
 
     def qdot(self, q: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -392,11 +390,7 @@ class RobotModel:
             raise ValueError(f"unknown Jacobian reference {reference!r}; use 'world' or 'local'")
         J = pin.getFrameJacobian(self.model, self.data, fid, rf)
         # Columns of the planar joint (vx, omega) and of the arm; vy and fingers dropped.
-        return J[:, self._u_columns]
-
-    @property
-    def _u_columns(self) -> list[int]:
-        return [0, 2, *self._arm_iv]
+        return J.take(self._u_columns, axis=1)
 
     def __repr__(self) -> str:
         return f"RobotModel({self.urdf_path.name}, nq={self.nq}, nu={self.nu})"
