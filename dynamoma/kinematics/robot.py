@@ -65,7 +65,10 @@ class DiffDriveParams:
 class CameraIntrinsics:
     """Pinhole intrinsics of the wrist camera (square pixels, principal point at centre).
 
-    The camera frame is OpenCV's optical frame: z forward, x right, y down.
+    The camera frame is OpenCV's optical frame: z forward, x right, y down. ``cx``, ``cy``
+    are in continuous image coordinates (the image spans [0, width] x [0, height], pixel
+    centres at half-integers); ``dynamoma.perception.PinholeIntrinsics`` indexes pixels by
+    their centres instead, so its principal point is ``(width - 1) / 2``.
     """
 
     width: int = 160
