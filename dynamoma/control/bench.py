@@ -23,7 +23,6 @@ versus the target at the time the command has been applied.
 from __future__ import annotations
 
 import json
-import math
 import platform
 import time
 from pathlib import Path
@@ -35,35 +34,10 @@ __all__ = ["run_benchmark", "main"]
 DT = 0.02
 
 
-def _target_path(T0: np.ndarray, seed: int):
-    from dynamoma.kinematics.rotations import rot_z
-
-    rng = np.random.default_rng(seed)
-    radius = rng.uniform(0.8, 1.2)
-    heading = rng.uniform(-0.5, 0.5)
-    wander, wander_freq = rng.uniform(0.02, 0.06), rng.uniform(0.1, 0.3)
-    speed = 0.3
-    w = speed / radius
-    centre = T0[:3, 3] + radius * np.array([math.cos(heading), math.sin(heading), 0.0])
-    a0 = heading + math.pi
-
-    def f(t: float):
-        a = a0 + w * t
-        p = centre + radius * np.array([math.cos(a), math.sin(a), 0.0])
-        p[2] += wander * math.sin(2 * math.pi * wander_freq * t)
-        v = speed * np.array([-math.sin(a), math.cos(a), 0.0])
-        v[2] = wander * 2 * math.pi * wander_freq * math.cos(2 * math.pi * wander_freq * t)
-        T = T0.copy()
-        T[:3, 3] = p
-        T[:3, :3] = rot_z(w * t) @ T0[:3, :3]
-        return T, np.concatenate([v, [0.0, 0.0, w]])
-
-    return f, {"radius_m": radius, "speed_mps": speed, "vertical_wander_m": wander}
-
-
 def run_benchmark(steps: int = 2000, seed: int = 0) -> dict:
     """Run the benchmark; returns the figures as a JSON-ready dict."""
     from dynamoma.control import ControllerConfig, Targets, WholeBodyController
+    from dynamoma.control.moving_targets import wandering_circle_target
     from dynamoma.kinematics.robot import RobotModel
     from dynamoma.kinematics.rotations import rotation_distance
 
@@ -71,7 +45,7 @@ def run_benchmark(steps: int = 2000, seed: int = 0) -> dict:
         raise ValueError("bench-qp needs at least 10 steps")
     probe = RobotModel.shipped()
     T0 = probe.pose(probe.frames.tcp, probe.ready())
-    path, path_info = _target_path(T0, seed)
+    path, path_info = wandering_circle_target(T0, seed)
 
     runs: dict[str, dict] = {}
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dynamoma.control import ControllerConfig, Targets, WholeBodyController
-from dynamoma.control.scenarios import line_target
+from dynamoma.control.moving_targets import line_target
 
 DT = 0.02
 # Nothing competes with the gaze task here, so it keeps its full weight near the target.

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dynamoma.control import Targets, WholeBodyController
-from dynamoma.control.scenarios import circle_target, line_target
+from dynamoma.control.moving_targets import circle_target, line_target
 from dynamoma.kinematics.rotations import rotation_distance
 
 DT = 0.02
