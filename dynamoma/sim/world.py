@@ -227,6 +227,10 @@ class World:
             self._renderer = make_renderer(self.model, *self._render_size)
         r = self._renderer
         cam = self.robot.camera
+        # Shadows and reflections change no depth or label: skip them (a third faster).
+        flags = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION)
+        for f in flags:
+            r.scene.flags[f] = 0
         r.enable_depth_rendering()
         r.update_scene(self.data, camera=self._cam)
         depth = r.render().astype(float).copy()
@@ -240,6 +244,8 @@ class World:
         mask = (seg[..., 0] == self._obj_geom) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
         image = None
         if rgb:
+            for f in flags:
+                r.scene.flags[f] = 1
             r.update_scene(self.data, camera=self._cam)
             image = r.render().copy()
         return CameraFrame(depth=depth, mask=mask & (depth > 0), rgb=image)
