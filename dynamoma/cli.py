@@ -155,6 +155,38 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect(args: argparse.Namespace) -> int:
+    from dynamoma.predict.data import ALL_SETTINGS, CollectConfig, collect
+
+    settings = ALL_SETTINGS if args.setting == "all" else tuple(x.strip() for x in args.setting.split(","))
+    cfg = CollectConfig(
+        settings=settings, episodes={"train": args.train, "val": args.val, "test": args.test},
+        episode_steps=args.episode_steps, frame_every=args.frame_every, seed=args.seed,
+        train_objects=tuple(args.train_objects.split(",")) if args.train_objects else "train",
+        test_objects=tuple(args.test_objects.split(",")) if args.test_objects else "test",
+    )
+    summary = collect(args.out, cfg, workers=args.workers)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _train_predictor(args: argparse.Namespace) -> int:
+    from dynamoma.predict.train import TrainConfig, train
+
+    cfg = TrainConfig.from_args(args)
+    train(cfg)
+    return 0
+
+
+def _eval_predictor(args: argparse.Namespace) -> int:
+    from dynamoma.predict.evaluate import main as eval_main
+
+    return eval_main(
+        data=args.data, checkpoints=args.checkpoint, json_path=args.json, figure=args.figure,
+        max_frames=args.max_frames, latency_calls=args.latency_calls,
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dynamoma", description="Mobile manipulation of moving objects.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -201,6 +233,39 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=1)
     s.set_defaults(func=_build_grasps)
+    s = sub.add_parser("collect", help="collect training sequences for the grasp-trajectory predictor")
+    s.add_argument("--out", default="out/predictor_data", help="folder for train/val/test .npz files")
+    s.add_argument("--setting", default="all", help="comma-separated settings or 'all' (the 3 DOMM settings + 2 handovers)")
+    s.add_argument("--train", type=int, default=30, help="training episodes per setting (train objects)")
+    s.add_argument("--val", type=int, default=6, help="validation episodes per setting (train objects)")
+    s.add_argument("--test", type=int, default=12, help="test episodes per setting (held-out test objects)")
+    s.add_argument("--episode-steps", type=int, default=300)
+    s.add_argument("--frame-every", type=int, default=5, help="keep every n-th control step as a frame")
+    s.add_argument("--train-objects", help="comma-separated training objects (default: all of the train split)")
+    s.add_argument("--test-objects", help="comma-separated test objects (default: all of the test split)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=1)
+    s.set_defaults(func=_collect)
+
+    s = sub.add_parser("train-predictor", help="train a learned grasp-trajectory predictor")
+    s.add_argument("--config", help="a TOML file of TrainConfig fields (flags override it)")
+    s.add_argument("--data", help="folder with train.npz and val.npz")
+    s.add_argument("--out", help="checkpoint path (the best one by validation ADE)")
+    s.add_argument("--method", choices=["truncated", "vanilla", "regression"])
+    s.add_argument("--seed", type=int)
+    s.add_argument("--minutes", type=float, help="wall-clock training budget")
+    s.add_argument("--epochs", type=int)
+    s.add_argument("--num-modes", type=int, help="K (anchors)")
+    s.set_defaults(func=_train_predictor)
+
+    s = sub.add_parser("eval-predictor", help="offline evaluation of the predictors on the test split")
+    s.add_argument("--data", default="out/predictor_data/test.npz")
+    s.add_argument("--checkpoint", action="append", help="learned predictor checkpoint(s) (default: the committed one)")
+    s.add_argument("--json", help="write the metrics here")
+    s.add_argument("--figure", help="write a figure of predicted vs true trajectories here (PNG)")
+    s.add_argument("--max-frames", type=int, default=0, help="evaluate at most this many frames (0: all)")
+    s.add_argument("--latency-calls", type=int, default=200)
+    s.set_defaults(func=_eval_predictor)
     return p
 
 
