@@ -11,7 +11,6 @@ import os
 import time
 from pathlib import Path
 
-import numpy as np
 
 
 def measure(grasp_source: str, setting: str, steps: int, seed: int = 0) -> dict[str, float]:
