@@ -210,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("benchmark", help="run the DOMM benchmark (paper Table 1 layout)")
     s.add_argument("--setting", default="all", choices=["frontal", "lateral", "chasing", "handover_easy", "handover_hard", "all"])
-    s.add_argument("--controller", default="reactive", help="one or more of reactive, lin, kf, oracle (comma-separated)")
+    s.add_argument("--controller", default="reactive", help="one or more of reactive, lin, kf, oracle, dynamoma (comma-separated)")
     s.add_argument("--trials", type=int, default=200)
     s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets")
     s.add_argument("--seed-offset", type=int, default=0)

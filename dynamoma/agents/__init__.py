@@ -1,6 +1,10 @@
 """Agents: map a DOMM observation to the whole-body controller's targets (no simulator
 imports, so they drive a real robot given the same observation)."""
 
+from dynamoma.agents.diffusion import DynamomaAgent
 from dynamoma.agents.model_based import AGENTS, GraspAgent, TriggerRule, make_agent
+
+# The learned predictor's agent (torch is imported only when one is built).
+AGENTS[DynamomaAgent.name] = DynamomaAgent
 
 __all__ = ["AGENTS", "GraspAgent", "TriggerRule", "make_agent"]

@@ -1,0 +1,138 @@
+"""The learned predictor's core: network + schedule + normaliser + anchors, with the
+training objective and the batched sampler of each method.
+
+Methods (``DiffusionConfig.method``):
+
+* ``"truncated"`` (the paper's): training noises the K anchors with
+  ``t ~ U{0 .. T_trunc - 1}``; inference noises the anchors at ``t = T_trunc - 1`` and runs
+  ``infer_steps`` (2) DDIM steps ``infer_stride`` (1) training timesteps apart, e.g.
+  ``49 -> 48 -> clean``. As in DiffusionDrive, whose scheduler runs on the full 1000-step
+  grid, each step moves one training timestep: the truncated model has only ever seen
+  noisy *anchors*, and a long DDIM jump (``49 -> 24``) feeds it a half-denoised input
+  from outside that distribution (on the overfit test set this doubled the error);
+* ``"vanilla"`` (ablation): the same network started from pure Gaussian noise; training
+  noises K copies of the truth with ``t ~ U{0 .. 999}``; inference runs a
+  ``vanilla_steps``-step DDIM schedule from ``t = 999``;
+* ``"regression"`` (single mode, K = 1): one zero trajectory token at ``t = 0``, no noise,
+  one forward pass.
+
+Noisy inputs are clamped to ``[-clip, clip]`` (normalised units) in training and inference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+
+from dynamoma.predict.losses import closest_anchor_torch, multimode_loss
+from dynamoma.predict.model import TrajectoryDenoiser
+from dynamoma.predict.normalize import RangeNormalizer
+from dynamoma.predict.schedule import NoiseSchedule
+
+__all__ = ["DiffusionConfig", "PredictorCore", "METHODS"]
+
+METHODS = ("truncated", "vanilla", "regression")
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    method: str = "truncated"
+    num_train_steps: int = 1000
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    trunc_steps: int = 50  # T_trunc
+    infer_steps: int = 2
+    infer_stride: int = 1
+    vanilla_steps: int = 10
+    clip: float = 2.0
+    cls_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if not 1 <= self.trunc_steps <= self.num_train_steps:
+            raise ValueError("trunc_steps must be in [1, num_train_steps]")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class PredictorCore:
+    """Everything a learned predictor needs besides feature extraction. ``anchors`` are
+    (K, T, 9) in normalised units (required for ``"truncated"``)."""
+
+    def __init__(self, model: TrajectoryDenoiser, diffusion: DiffusionConfig, normalizer: RangeNormalizer,
+                 anchors: torch.Tensor | None) -> None:
+        self.model, self.cfg, self.normalizer = model, diffusion, normalizer
+        self.schedule = NoiseSchedule(diffusion.num_train_steps, diffusion.beta_start, diffusion.beta_end)
+        K, T = model.cfg.num_modes, model.cfg.horizon
+        if diffusion.method == "truncated":
+            if anchors is None or tuple(anchors.shape) != (K, T, 9):
+                raise ValueError(f"the truncated method needs anchors of shape {(K, T, 9)}, got "
+                                 f"{None if anchors is None else tuple(anchors.shape)}")
+        if diffusion.method == "regression" and K != 1:
+            raise ValueError("the regression method needs num_modes = 1")
+        self.anchors = None if anchors is None else torch.as_tensor(anchors, dtype=torch.float32)
+
+    @property
+    def method(self) -> str:
+        return self.cfg.method
+
+    def _clamp(self, x):
+        return x.clamp(-self.cfg.clip, self.cfg.clip)
+
+    # ------------------------------------------------------------------ training
+    def loss(self, context: dict, gt: torch.Tensor, generator: torch.Generator | None = None):
+        """Loss of a batch: ``gt`` (B, T, 9) normalised targets, ``context`` tensors."""
+        B = gt.shape[0]
+        K, T = self.model.cfg.num_modes, self.model.cfg.horizon
+        m = self.cfg.method
+        if m == "regression":
+            noisy = torch.zeros(B, 1, T, 9)
+            t = torch.zeros(B, dtype=torch.long)
+            pred, logits = self.model(noisy, t, context)
+            return multimode_loss(pred, logits, gt, torch.zeros(B, dtype=torch.long))
+        hi = self.cfg.trunc_steps if m == "truncated" else self.cfg.num_train_steps
+        t = torch.randint(0, hi, (B,), generator=generator)
+        noise = torch.randn(B, K, T, 9, generator=generator)
+        x0 = self.anchors[None].expand(B, K, T, 9) if m == "truncated" else gt[:, None].expand(B, K, T, 9)
+        noisy = self._clamp(self.schedule.add_noise(x0, t[:, None], noise))
+        pred, logits = self.model(noisy, t, context)
+        if m == "truncated":
+            pos = closest_anchor_torch(gt, self.anchors)
+            return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight)
+        pos = (pred.detach() - gt[:, None]).abs().mean(dim=(2, 3)).argmin(1)
+        return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight, regress_all=True)
+
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def sample(self, context: dict, generator: torch.Generator | None = None, denoise=None):
+        """Normalised trajectories (B, K, T, 9) and logits (B, K) for a batch of contexts.
+
+        ``denoise``: an optional stand-in for ``model(noisy, t, (tokens, pad))`` (e.g. a
+        TorchScript trace of it)."""
+        model = self.model
+        B = next(iter(context.values())).shape[0]
+        K, T = model.cfg.num_modes, model.cfg.horizon
+        ctx = model.encode_context(**context)  # once for all denoising steps
+        model = denoise or model
+        m = self.cfg.method
+        if m == "regression":
+            return model(torch.zeros(B, 1, T, 9), torch.zeros(B, dtype=torch.long), ctx)
+        if m == "truncated":
+            start, steps = self.cfg.trunc_steps - 1, self.cfg.infer_steps
+            noise = torch.randn(B, K, T, 9, generator=generator)
+            x = self._clamp(self.schedule.add_noise(self.anchors[None].expand(B, K, T, 9), start, noise))
+            ts = [t for t in range(start, -1, -self.cfg.infer_stride)][:steps]
+        else:
+            start, steps = self.cfg.num_train_steps - 1, self.cfg.vanilla_steps
+            x = self._clamp(torch.randn(B, K, T, 9, generator=generator))
+            ts = self.schedule.ddim_timesteps(start, steps)
+        for i, t in enumerate(ts):
+            x0, logits = model(x, torch.full((B,), t, dtype=torch.long), ctx)
+            t_prev = ts[i + 1] if i + 1 < len(ts) else -1
+            x = self.schedule.ddim_step(x, x0, t, t_prev)
+            if t_prev >= 0:
+                x = self._clamp(x)
+        return x, logits

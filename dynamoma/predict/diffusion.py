@@ -1,0 +1,154 @@
+"""The learned grasp-trajectory predictors behind the :class:`Predictor` interface.
+
+* :class:`DiffusionPredictor`: the paper's anchor-based truncated diffusion;
+* :class:`VanillaDiffusionPredictor`: the same network from pure Gaussian noise;
+* :class:`RegressionPredictor`: a single-mode regressor.
+
+All three are a :class:`~dynamoma.predict.core.PredictorCore` plus the feature
+extraction of :mod:`dynamoma.predict.features`; :func:`load_predictor` gives the right one
+for a checkpoint. ``predict(history)`` returns K trajectories (K x T x 9, world frame,
+step j = j * dt s after the newest history time), confidences (the sigmoid of the logits,
+normalised to sum to 1) and the index of the most confident mode.
+
+Determinism: the initial noise of every call comes from a generator seeded with
+``seed``, so the same history always gives the same prediction (no hidden state).
+Bad input (see :mod:`features`): an empty history, missing camera / object poses or a
+non-finite newest grasp, camera or object pose raise ``ValueError``; older history
+entries with NaN/inf and non-finite candidates are ignored (masked). A history shorter
+than ``history_len`` grid points is padded by masking.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dynamoma.predict.checkpoint import load_checkpoint
+from dynamoma.predict.core import PredictorCore
+from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
+from dynamoma.predict.interface import History, Prediction
+
+__all__ = [
+    "LearnedPredictor", "DiffusionPredictor", "VanillaDiffusionPredictor", "RegressionPredictor",
+    "load_predictor", "default_checkpoint",
+]
+
+_REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def default_checkpoint() -> Path:
+    """``$DYNAMOMA_PREDICTOR`` if set, else the committed ``models/predictor/predictor.pt``."""
+    env = os.environ.get("DYNAMOMA_PREDICTOR")
+    return Path(env) if env else _REPO_ROOT / "models" / "predictor" / "predictor.pt"
+
+
+class LearnedPredictor:
+    """A :class:`Predictor` over a :class:`PredictorCore`; ``horizon`` and ``dt`` come from
+    the feature configuration the network was trained with."""
+
+    method: str = ""
+
+    def __init__(self, core: PredictorCore, features: FeatureConfig, seed: int = 0, meta: dict | None = None,
+                 num_threads: int | None = 1, jit: bool = True) -> None:
+        if self.method and core.method != self.method:
+            raise ValueError(f"{type(self).__name__} needs a {self.method!r} checkpoint, got {core.method!r}")
+        self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
+        self.num_threads, self.jit = num_threads, jit
+        self._traced = None  # TorchScript trace of the denoiser for batch 1 (half the CPU time)
+        core.model.eval()
+
+    @property
+    def horizon(self) -> int:
+        return self.features.horizon
+
+    @property
+    def dt(self) -> float:
+        return self.features.dt
+
+    @property
+    def num_modes(self) -> int:
+        return self.core.model.cfg.num_modes
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.core.model.parameters())
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, seed: int = 0, **kwargs) -> "LearnedPredictor":
+        core, fcfg, meta = load_checkpoint(path or default_checkpoint())
+        return cls(core, fcfg, seed=seed, meta=meta, **kwargs)
+
+    def predict(self, history: History) -> Prediction:
+        return self.predict_batch([history])[0]
+
+    def predict_batch(self, histories: list[History]) -> list[Prediction]:
+        feats = [encode_history(h, self.features) for h in histories]
+        ctx = {k: torch.from_numpy(v) for k, v in stack_features(feats).items()}
+        gen = torch.Generator().manual_seed(self.seed)
+        old = torch.get_num_threads()
+        if self.num_threads:
+            torch.set_num_threads(self.num_threads)
+        try:
+            with torch.inference_mode():
+                denoise = self._trace(ctx) if len(feats) == 1 and self.jit else None
+                traj, logits = self.core.sample(ctx, generator=gen, denoise=denoise)
+        finally:
+            if self.num_threads:
+                torch.set_num_threads(old)
+        traj = self.core.normalizer.denormalize(traj.numpy().astype(np.float64))
+        logits = logits.numpy().astype(np.float64)
+        out = []
+        for f, tr, lg in zip(feats, traj, logits):
+            world = frame_to_world(tr, f.frame)
+            conf = 1.0 / (1.0 + np.exp(-lg))
+            conf = conf / conf.sum() if conf.sum() > 0 else np.full(len(conf), 1.0 / len(conf))
+            out.append(Prediction(trajectories=world, confidences=conf, selected=int(np.argmax(lg))))
+        return out
+
+
+    def _trace(self, ctx):
+        if self._traced is None:
+            import warnings
+
+            m = self.core.model
+            K, T = m.cfg.num_modes, m.cfg.horizon
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    self._traced = torch.jit.trace(
+                        m, (torch.zeros(1, K, T, 9), torch.zeros(1, dtype=torch.long), m.encode_context(**ctx)),
+                        check_trace=False,
+                    )
+            except Exception:  # pragma: no cover - tracing is an optimisation only
+                self._traced = False
+        return self._traced or None
+
+
+class DiffusionPredictor(LearnedPredictor):
+    """Anchor-based truncated diffusion (paper section 3.2): K anchors noised at T_trunc,
+    2 DDIM steps, the most confident mode selected."""
+
+    method = "truncated"
+
+
+class VanillaDiffusionPredictor(LearnedPredictor):
+    """Ablation: the same network from pure Gaussian noise, full DDIM schedule."""
+
+    method = "vanilla"
+
+
+class RegressionPredictor(LearnedPredictor):
+    """A single-mode regressor (K = 1) with the same encoders."""
+
+    method = "regression"
+
+
+_BY_METHOD = {c.method: c for c in (DiffusionPredictor, VanillaDiffusionPredictor, RegressionPredictor)}
+
+
+def load_predictor(path: str | Path | None = None, seed: int = 0, **kwargs) -> LearnedPredictor:
+    """The predictor of the checkpoint's method (default: :func:`default_checkpoint`)."""
+    core, fcfg, meta = load_checkpoint(path or default_checkpoint())
+    return _BY_METHOD[core.method](core, fcfg, seed=seed, meta=meta, **kwargs)

@@ -1,0 +1,239 @@
+"""Offline evaluation of grasp-trajectory predictors (``dynamoma eval-predictor``).
+
+On a data split (default: the held-out test split) and for every predictor (linear
+extrapolation, Kalman filter, and each learned checkpoint given), per setting and over
+all frames:
+
+* ``ade_cm`` / ``fde_cm``: mean / final position error of the selected mode (cm);
+* ``rot_ade_deg`` / ``rot_fde_deg``: the same for rotation, with the 180-degree symmetric
+  grasp distance (degrees);
+* ``min_ade_cm``: the smallest ADE over the K modes;
+* ``miss_rate``: fraction of frames whose selected mode is ever more than
+  :data:`MISS_THRESHOLD_M` from the truth over the horizon;
+* ``consistency_cm``: mean position discrepancy between the selected predictions made at
+  consecutive frames (t and t + frame period, the period being a whole number of
+  prediction steps) over their common horizon; ``switch_rate``: how often the selected
+  mode index changes between those frames;
+* ``anchor_entropy_bits`` (and ``_norm``: divided by log2 K): entropy of the selected
+  mode's histogram;
+* ``latency_ms`` (median wall time of one batch-1 ``predict`` call, features included) and
+  ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``.
+
+The baselines see the same history as the learned predictors (the grid of the data, NaN
+rows dropped).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dynamoma.kinematics.rotations import grasp_rotation_distance, r6_to_matrix
+from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation
+from dynamoma.predict.data import SequenceData, load_split
+
+__all__ = ["MISS_THRESHOLD_M", "evaluate_predictions", "run_predictor", "main"]
+
+MISS_THRESHOLD_M = 0.05
+NAMES = {"truncated": "dynamoma", "vanilla": "vanilla", "regression": "regressor"}
+
+
+def run_predictor(pred, data: SequenceData, batch: int = 256):
+    """(trajectories list of K x T x 9, selected (N,)) over all frames."""
+    trajs, sel = [], []
+    if hasattr(pred, "predict_batch"):
+        for s in range(0, len(data), batch):
+            out = pred.predict_batch([data.history(i) for i in range(s, min(s + batch, len(data)))])
+            trajs += [o.trajectories for o in out]
+            sel += [o.selected for o in out]
+    else:
+        for i in range(len(data)):
+            o = pred.predict(data.history(i, drop_missing=True))
+            trajs.append(o.trajectories)
+            sel.append(o.selected)
+    return trajs, np.asarray(sel)
+
+
+def _consistency_pairs(data: SequenceData, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
+    cfg = data.meta["config"]
+    period = cfg["frame_every"] * 0.02  # control step of the DOMM presets
+    shift = int(round(period / dt))
+    if shift < 1 or abs(shift * dt - period) > 1e-6:
+        return np.zeros(0, int), np.zeros(0, int), 0
+    key = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(data.episode, data.step))}
+    a, b = [], []
+    for i, (e, s) in enumerate(zip(data.episode, data.step)):
+        j = key.get((int(e), int(s) + cfg["frame_every"]))
+        if j is not None:
+            a.append(i)
+            b.append(j)
+    return np.asarray(a, int), np.asarray(b, int), shift
+
+
+def evaluate_predictions(trajs, sel, data: SequenceData, dt: float, mask: np.ndarray | None = None) -> dict:
+    """Metrics of predictions over the frames in ``mask`` (all by default)."""
+    n = len(data)
+    mask = np.ones(n, bool) if mask is None else mask
+    idx = np.flatnonzero(mask)
+    gt = data.target.astype(np.float64)
+    pos_err, rot_err, min_ade = [], [], []
+    for i in idx:
+        tr = trajs[i]
+        best = tr[sel[i]]
+        pos_err.append(np.linalg.norm(best[:, :3] - gt[i, :, :3], axis=1))
+        rot_err.append(grasp_rotation_distance(r6_to_matrix(best[:, 3:]), r6_to_matrix(gt[i, :, 3:])))
+        min_ade.append(np.linalg.norm(tr[:, :, :3] - gt[i, None, :, :3], axis=2).mean(1).min())
+    pe, re = np.asarray(pos_err), np.degrees(np.asarray(rot_err))
+    a, b, shift = _consistency_pairs(data, dt)
+    keep = mask[a] & mask[b] if len(a) else np.zeros(0, bool)
+    a, b = a[keep], b[keep]
+    if len(a) and shift < gt.shape[1]:
+        disc = [np.linalg.norm(trajs[i][sel[i]][shift:, :3] - trajs[j][sel[j]][:-shift, :3], axis=1).mean() for i, j in zip(a, b)]
+        consistency = 100 * float(np.mean(disc))
+        switch = float(np.mean(sel[a] != sel[b]))
+    else:
+        consistency, switch = float("nan"), float("nan")
+    K = trajs[idx[0]].shape[0] if len(idx) else 1
+    hist = np.bincount(sel[idx], minlength=K).astype(float)
+    p = hist / max(hist.sum(), 1)
+    ent = float(-(p[p > 0] * np.log2(p[p > 0])).sum())
+    return {
+        "frames": int(len(idx)),
+        "ade_cm": 100 * float(pe.mean()), "fde_cm": 100 * float(pe[:, -1].mean()),
+        "rot_ade_deg": float(re.mean()), "rot_fde_deg": float(re[:, -1].mean()),
+        "min_ade_cm": 100 * float(np.mean(min_ade)),
+        "miss_rate": float(np.mean(pe.max(1) > MISS_THRESHOLD_M)),
+        "consistency_cm": consistency, "switch_rate": switch,
+        "anchor_entropy_bits": ent, "anchor_entropy_norm": ent / np.log2(K) if K > 1 else 0.0,
+    }
+
+
+def measure_latency(pred, data: SequenceData, calls: int = 200, learned: bool = True) -> dict:
+    """Median wall and CPU time (ms) of one batch-1 ``predict`` call over test histories."""
+    if calls <= 0:
+        return {"latency_ms": float("nan"), "latency_cpu_ms": float("nan")}
+    hs = [data.history(i, drop_missing=not learned) for i in np.linspace(0, len(data) - 1, min(50, len(data))).astype(int)]
+    for h in hs[:5]:
+        pred.predict(h)
+    wall, cpu = [], []
+    for k in range(calls):
+        h = hs[k % len(hs)]
+        t0, c0 = time.perf_counter(), time.thread_time()
+        pred.predict(h)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return {"latency_ms": 1000 * float(np.median(wall)), "latency_cpu_ms": 1000 * float(np.median(cpu))}
+
+
+def _default_checkpoints() -> list[Path]:
+    from dynamoma.predict.diffusion import default_checkpoint
+
+    d = default_checkpoint().parent
+    return [p for p in (default_checkpoint(), d / "vanilla.pt", d / "regression.pt") if p.is_file()]
+
+
+def main(data: str, checkpoints: list[str] | None = None, json_path: str | None = None, figure: str | None = None,
+         max_frames: int = 0, latency_calls: int = 200) -> int:
+    from dynamoma.predict.diffusion import load_predictor
+
+    d = load_split(data)
+    if max_frames and len(d) > max_frames:
+        d = d.subset(np.sort(np.random.default_rng(0).choice(len(d), max_frames, replace=False)))
+    cfg = d.meta["config"]
+    T, dt = cfg["horizon"], cfg["dt"]
+    preds = {"lin": LinearExtrapolation(horizon=T, dt=dt), "kf": KalmanFilterPredictor(horizon=T, dt=dt)}
+    paths = [Path(p) for p in checkpoints] if checkpoints else _default_checkpoints()
+    for p in paths:
+        lp = load_predictor(p)
+        if lp.horizon != T or abs(lp.dt - dt) > 1e-9:
+            raise ValueError(f"{p}: predicts {lp.horizon} x {lp.dt} s, the data has {T} x {dt} s")
+        name = NAMES.get(lp.core.method, lp.core.method)
+        while name in preds:
+            name += "'"
+        preds[name] = lp
+    settings = d.settings
+    results: dict = {"data": str(data), "frames": len(d), "miss_threshold_m": MISS_THRESHOLD_M, "predictors": {}}
+    outputs = {}
+    for name, pr in preds.items():
+        learned = hasattr(pr, "predict_batch")
+        trajs, sel = run_predictor(pr, d)
+        outputs[name] = (trajs, sel)
+        r = {"all": evaluate_predictions(trajs, sel, d, dt)}
+        for si, s in enumerate(settings):
+            m = d.setting == si
+            if m.any():
+                r[s] = evaluate_predictions(trajs, sel, d, dt, m)
+        r.update(measure_latency(pr, d, latency_calls, learned))
+        r["parameters"] = pr.num_parameters() if learned else 0
+        r["num_modes"] = int(trajs[0].shape[0])
+        if learned:
+            r["checkpoint"] = str(getattr(pr, "meta", {}).get("checkpoint", ""))
+        results["predictors"][name] = r
+    print(format_table(results, settings))
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(results, indent=2))
+    if figure:
+        plot_examples(d, outputs, figure)
+    return 0
+
+
+def format_table(results: dict, settings: list[str]) -> str:
+    names = list(results["predictors"])
+    lines = [f"{'setting':<14s}{'predictor':<11s}{'ADE cm':>8s}{'FDE cm':>8s}{'rADE deg':>9s}{'rFDE deg':>9s}"
+             f"{'minADE':>8s}{'miss':>6s}{'cons cm':>8s}{'switch':>7s}{'H/Hmax':>7s}"]
+    for s in [*settings, "all"]:
+        for n in names:
+            m = results["predictors"][n].get(s)
+            if m is None:
+                continue
+            lines.append(f"{s:<14s}{n:<11s}{m['ade_cm']:8.2f}{m['fde_cm']:8.2f}{m['rot_ade_deg']:9.2f}{m['rot_fde_deg']:9.2f}"
+                         f"{m['min_ade_cm']:8.2f}{m['miss_rate']:6.2f}{m['consistency_cm']:8.2f}{m['switch_rate']:7.2f}"
+                         f"{m['anchor_entropy_norm']:7.2f}")
+    lines.append("")
+    for n in names:
+        r = results["predictors"][n]
+        lines.append(f"{n:<11s} latency {r['latency_ms']:.2f} ms wall / {r['latency_cpu_ms']:.2f} ms CPU per call, "
+                     f"{r['parameters']} parameters, K = {r['num_modes']}")
+    return "\n".join(lines)
+
+
+def plot_examples(d: SequenceData, outputs: dict, path: str, n: int = 4) -> None:
+    """Top view (x-y, world, cm) of a few test frames: history, truth, predictions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    settings = d.settings
+    picks = []
+    for si in range(len(settings)):
+        idx = np.flatnonzero(d.setting == si)
+        if len(idx):
+            picks.append(idx[len(idx) // 2])
+    picks = picks[:n] if len(picks) >= n else picks
+    fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 4), squeeze=False)
+    colors = {"lin": "tab:orange", "kf": "tab:green", "vanilla": "tab:purple", "regressor": "tab:brown"}
+    for ax, i in zip(axes[0], picks):
+        g = d.grasps[i]
+        ok = np.all(np.isfinite(g), 1)
+        ax.plot(100 * g[ok, 0], 100 * g[ok, 1], "k.-", lw=1, label="history (g_cur)")
+        ax.plot(100 * d.target[i, :, 0], 100 * d.target[i, :, 1], "k*-", lw=2, label="truth")
+        for name, (trajs, sel) in outputs.items():
+            tr = trajs[i]
+            if name == "dynamoma":
+                for k in range(len(tr)):
+                    ax.plot(100 * tr[k, :, 0], 100 * tr[k, :, 1], "-", color="tab:blue", alpha=0.15, lw=1)
+                ax.plot(100 * tr[sel[i], :, 0], 100 * tr[sel[i], :, 1], "o-", color="tab:blue", lw=2, ms=3, label="dynamoma (selected; all modes faint)")
+            else:
+                ax.plot(100 * tr[sel[i], :, 0], 100 * tr[sel[i], :, 1], "-", color=colors.get(name, "gray"), lw=1.5, label=name)
+        ax.set_title(f"{settings[d.setting[i]]} (episode {d.episode[i]}, step {d.step[i]})", fontsize=9)
+        ax.set_xlabel("x (cm, world)"); ax.set_ylabel("y (cm)"); ax.axis("equal"); ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,222 @@
+"""Turn a :class:`History` into the network's inputs, in a robot-centric frame, and map
+predicted trajectories back to the world frame.
+
+**Reference frame F** (one per prediction, at the newest history time t):
+
+* origin: the position of the newest fused grasp ``g_cur`` (world);
+* axes: gravity-aligned, ``z`` = world up, ``x`` = the horizontal heading of the wrist
+  camera's optical axis (OpenCV ``+z``; if that is within ~11 deg of vertical, the
+  camera's ``-y``, i.e. image-up, is used instead). So "towards the robot" is always
+  about ``-x`` and the frame follows the robot, not the world.
+
+**Trajectory representation** (targets, anchors and predictions), ``T x 9`` per mode:
+step ``j`` (= ``j * dt`` s after t) is ``[d, r6(D)]`` with ``d = R_F^T (p_j - p_now)`` (m)
+and ``D = R_F^T (R_j R_now^T) R_F``, the grasp's rotation *since now*, expressed in F. Back
+to the world: ``p_j = p_now + R_F d``, ``R_j = R_F D R_F^T R_now`` (D through
+Gram-Schmidt, so always a rotation).
+
+**Context tokens** (all in F, time in s relative to t; the history is resampled on the
+grid ``t - i * history_dt``, ``i = 0 .. H-1``, taking the nearest sample within
+``history_dt / 2``; grid points without one, or whose sample has a NaN/inf anywhere, are
+masked out):
+
+* camera history, H x 10: ``[t_rel, position (3), r6(R_F^T R_cam)]``;
+* object history, H x 25: ``[t_rel, object position (3), r6 of the object's rotation since
+  now (6), grasp position (3), r6 of the grasp's rotation since now (6), r6(R_F^T R_grasp)
+  (6)]`` (the object-pose encoder also sees the fused-grasp history; rotations of past
+  grasps are first flipped 180 deg about their approach axis when that is closer to now);
+* grasp candidates of the newest frame, M x 10: ``[position (3), r6(R_F^T R_c) (6),
+  score]``, each flipped like the grasps, the ``M`` best by score; missing ones masked.
+
+Errors: an empty history, a missing ``camera_poses`` / ``object_poses`` or a non-finite
+newest grasp / camera pose raise ``ValueError`` (nothing to anchor the frame on). A
+history of one frame is valid (everything older is masked).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, pose9_to_matrix, r6_to_matrix, rotation_distance
+from dynamoma.predict.interface import History
+
+__all__ = ["FeatureConfig", "Frame", "Features", "encode_history", "world_to_frame", "frame_to_world", "stack_features"]
+
+CAM_DIM, OBJ_DIM, CAND_DIM = 10, 25, 10
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """``horizon`` predicted steps ``dt`` s apart; ``history_len`` history grid points
+    ``history_dt`` s apart; at most ``max_candidates`` grasp candidates."""
+
+    horizon: int = 8
+    dt: float = 0.1
+    history_len: int = 12
+    history_dt: float = 0.04
+    max_candidates: int = 16
+
+
+@dataclass
+class Frame:
+    """The reference frame F of one prediction (world): ``origin`` (3), ``R`` (3x3, F
+    axes as columns) and the newest grasp rotation ``R_now`` (3x3)."""
+
+    origin: np.ndarray
+    R: np.ndarray
+    R_now: np.ndarray
+
+
+@dataclass
+class Features:
+    camera: np.ndarray  # H x CAM_DIM
+    obj: np.ndarray  # H x OBJ_DIM
+    history_mask: np.ndarray  # H, True = valid
+    candidates: np.ndarray  # M x CAND_DIM
+    candidates_mask: np.ndarray  # M
+    frame: Frame
+
+
+def _heading_frame(T_cam: np.ndarray) -> np.ndarray:
+    for axis in (T_cam[:3, 2], -T_cam[:3, 1]):
+        h = np.array([axis[0], axis[1], 0.0])
+        n = np.linalg.norm(h)
+        if n > 0.2:
+            x = h / n
+            return np.stack([x, np.array([-x[1], x[0], 0.0]), np.array([0.0, 0.0, 1.0])], axis=1)
+    return np.eye(3)
+
+
+def _align_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """Each of R (N,3,3) or its 180-deg flip about its approach axis, whichever is closer to R_ref."""
+    flipped = R @ FLIP_Z
+    use = rotation_distance(R_ref, flipped) < rotation_distance(R_ref, R)
+    return np.where(use[:, None, None], flipped, R)
+
+
+def _as_transforms(poses: np.ndarray) -> np.ndarray:
+    """(H,4,4) or (H,9) -> (H,4,4); rows with NaN stay NaN."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim == 3 and poses.shape[1:] == (4, 4):
+        return poses
+    if poses.ndim == 2 and poses.shape[1] == 9:
+        out = np.full((len(poses), 4, 4), np.nan)
+        ok = np.all(np.isfinite(poses), axis=1)
+        if ok.any():
+            out[ok] = pose9_to_matrix(poses[ok])
+        return out
+    raise ValueError(f"poses must be (H, 4, 4) or (H, 9), got {poses.shape}")
+
+
+def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Features:
+    """Network inputs of one history (module docstring)."""
+    n = len(history.times)
+    if n == 0:
+        raise ValueError("cannot predict from an empty history")
+    if history.camera_poses is None or history.object_poses is None:
+        raise ValueError("the learned predictors need camera_poses and object_poses in the History")
+    cams = _as_transforms(history.camera_poses)
+    objs = _as_transforms(history.object_poses)
+    if len(cams) != n or len(objs) != n:
+        raise ValueError("camera_poses and object_poses must have one entry per history time")
+    g_now, T_cam_now = history.grasps[-1], cams[-1]
+    if not (np.all(np.isfinite(g_now)) and np.all(np.isfinite(T_cam_now))):
+        raise ValueError("the newest grasp and camera pose must be finite (history contains NaN or inf)")
+    R_F = _heading_frame(T_cam_now)
+    origin = g_now[:3].copy()
+    R_now = r6_to_matrix(g_now[3:])
+    frame = Frame(origin=origin, R=R_F, R_now=R_now)
+
+    H = cfg.history_len
+    t = history.times
+    grid = t[-1] - cfg.history_dt * np.arange(H)[::-1]  # oldest first
+    idx = np.clip(np.searchsorted(t, grid), 0, n - 1)
+    prev = np.clip(idx - 1, 0, n - 1)
+    idx = np.where(np.abs(t[prev] - grid) < np.abs(t[idx] - grid), prev, idx)
+    near = np.abs(t[idx] - grid) <= cfg.history_dt / 2 + 1e-9
+    finite = (
+        np.all(np.isfinite(history.grasps), axis=1)
+        & np.all(np.isfinite(cams.reshape(n, -1)), axis=1)
+        & np.all(np.isfinite(objs.reshape(n, -1)), axis=1)
+        & np.isfinite(t)
+    )
+    mask = near & finite[idx]
+    mask[-1] = True  # the newest sample is the newest grid point, checked above
+    if not finite[-1]:  # newest object pose non-finite: nothing about the object
+        raise ValueError("the newest object pose must be finite (history contains NaN or inf)")
+    sel = np.where(mask, idx, n - 1)  # masked rows are filled from the newest (ignored anyway)
+
+    Rt = R_F.T
+    cam = np.zeros((H, CAM_DIM))
+    obj = np.zeros((H, OBJ_DIM))
+    trel = t[sel] - t[-1]
+    Tc, To, G = cams[sel], objs[sel], history.grasps[sel]
+    cam[:, 0] = trel
+    cam[:, 1:4] = (Tc[:, :3, 3] - origin) @ R_F
+    cam[:, 4:10] = matrix_to_r6(Rt @ Tc[:, :3, :3])
+    R_obj_now = objs[-1, :3, :3]
+    obj[:, 0] = trel
+    obj[:, 1:4] = (To[:, :3, 3] - origin) @ R_F
+    obj[:, 4:10] = matrix_to_r6(Rt @ To[:, :3, :3] @ R_obj_now.T @ R_F)
+    Rg = _align_flip(r6_to_matrix(G[:, 3:]), R_now)
+    obj[:, 10:13] = (G[:, :3] - origin) @ R_F
+    obj[:, 13:19] = matrix_to_r6(Rt @ Rg @ R_now.T @ R_F)
+    obj[:, 19:25] = matrix_to_r6(Rt @ Rg)
+    cam[~mask] = 0.0
+    obj[~mask] = 0.0
+
+    M = cfg.max_candidates
+    cand = np.zeros((M, CAND_DIM))
+    cmask = np.zeros(M, bool)
+    c = history.candidates
+    if c is not None and len(c):
+        c = np.asarray(c, dtype=float)
+        if c.ndim != 2 or c.shape[1] != 10:
+            raise ValueError(f"candidates must be (M, 10), got {c.shape}")
+        c = c[np.all(np.isfinite(c), axis=1)]
+        c = c[np.argsort(-c[:, 9], kind="stable")][:M]
+        k = len(c)
+        if k:
+            Rc = _align_flip(r6_to_matrix(c[:, 3:9]), R_now)
+            cand[:k, 0:3] = (c[:, :3] - origin) @ R_F
+            cand[:k, 3:9] = matrix_to_r6(Rt @ Rc)
+            cand[:k, 9] = c[:, 9]
+            cmask[:k] = True
+    return Features(cam.astype(np.float32), obj.astype(np.float32), mask, cand.astype(np.float32), cmask, frame)
+
+
+def world_to_frame(traj_world: np.ndarray, frame: Frame) -> np.ndarray:
+    """World 9-D poses (..., 9) -> the frame representation (module docstring).
+
+    Each rotation is first flipped 180 deg about its approach axis if that is closer to
+    ``R_now`` (a grasp and its flip are the same grasp)."""
+    traj_world = np.asarray(traj_world, dtype=float)
+    shp = traj_world.shape
+    flat = traj_world.reshape(-1, 9)
+    R = _align_flip(r6_to_matrix(flat[:, 3:]), frame.R_now)
+    d = (flat[:, :3] - frame.origin) @ frame.R
+    D = frame.R.T @ R @ frame.R_now.T @ frame.R
+    return np.concatenate([d, matrix_to_r6(D)], axis=1).reshape(shp)
+
+
+def frame_to_world(traj_frame: np.ndarray, frame: Frame) -> np.ndarray:
+    """The frame representation (..., 9) -> world 9-D poses (rotations re-orthonormalised)."""
+    traj_frame = np.asarray(traj_frame, dtype=float)
+    shp = traj_frame.shape
+    flat = traj_frame.reshape(-1, 9)
+    p = frame.origin + flat[:, :3] @ frame.R.T
+    R = frame.R @ r6_to_matrix(flat[:, 3:]) @ frame.R.T @ frame.R_now
+    return np.concatenate([p, matrix_to_r6(R)], axis=1).reshape(shp)
+
+
+def stack_features(feats: list[Features]) -> dict[str, np.ndarray]:
+    """Batch a list of features into arrays (B, ...)."""
+    return {
+        "camera": np.stack([f.camera for f in feats]),
+        "obj": np.stack([f.obj for f in feats]),
+        "history_mask": np.stack([f.history_mask for f in feats]),
+        "candidates": np.stack([f.candidates for f in feats]),
+        "candidates_mask": np.stack([f.candidates_mask for f in feats]),
+    }

@@ -1,0 +1,233 @@
+"""Training of the learned predictors (``dynamoma train-predictor``).
+
+Pipeline: load ``train.npz`` / ``val.npz`` (:mod:`data`), turn every frame into model
+inputs and a target in its robot-centric frame (:mod:`features`), fit the range
+normaliser on the training targets, fit K-Means anchors on the normalised training
+targets (truncated method), then AdamW with a cosine learning rate for ``epochs`` or
+``minutes`` (whichever ends first), validating every ``val_every`` epochs with the
+inference sampler (position ADE of the selected mode, cm) and keeping the best
+checkpoint. Writes next to the checkpoint: ``<name>.history.json`` (the learning curve)
+and ``<name>.png`` (its plot).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dynamoma.predict.anchors import fit_anchors
+from dynamoma.predict.checkpoint import save_checkpoint
+from dynamoma.predict.core import DiffusionConfig, PredictorCore
+from dynamoma.predict.data import SequenceData, load_split
+from dynamoma.predict.features import FeatureConfig, encode_history, stack_features, world_to_frame
+from dynamoma.predict.model import ModelConfig, TrajectoryDenoiser
+from dynamoma.predict.normalize import RangeNormalizer
+
+__all__ = ["TrainConfig", "prepare", "train", "build_core"]
+
+
+@dataclass
+class TrainConfig:
+    data: str = "out/predictor_data"
+    out: str = "models/predictor/predictor.pt"
+    method: str = "truncated"
+    seed: int = 0
+    num_modes: int = 20
+    d_model: int = 64
+    n_heads: int = 4
+    n_layers: int = 2
+    ffn_dim: int = 128
+    batch_size: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    epochs: int = 100
+    minutes: float = 10.0
+    val_every: int = 1
+    cls_weight: float = 1.0
+    trunc_steps: int = 50
+    infer_steps: int = 2
+    vanilla_steps: int = 10
+    threads: int = 1
+    progress: bool = True
+
+    @classmethod
+    def from_args(cls, args) -> "TrainConfig":
+        cfg = cls()
+        if getattr(args, "config", None):
+            with open(args.config, "rb") as f:
+                d = tomllib.load(f)
+            unknown = set(d) - {f.name for f in fields(cls)}
+            if unknown:
+                raise ValueError(f"{args.config}: unknown training config keys {sorted(unknown)}")
+            cfg = replace(cfg, **d)
+        for name in ("data", "out", "method", "seed", "minutes", "epochs", "num_modes"):
+            v = getattr(args, name, None)
+            if v is not None:
+                cfg = replace(cfg, **{name: v})
+        return cfg
+
+
+def prepare(data: SequenceData, fcfg: FeatureConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Model inputs (dict of (N, ...) arrays) and frame-relative targets (N, T, 9)."""
+    feats, targets = [], []
+    for i in range(len(data)):
+        f = encode_history(data.history(i), fcfg)
+        feats.append(f)
+        targets.append(world_to_frame(data.target[i].astype(np.float64), f.frame))
+    return stack_features(feats), np.asarray(targets, np.float32)
+
+
+def feature_config_of(data: SequenceData) -> FeatureConfig:
+    c = data.meta["config"]
+    return FeatureConfig(horizon=c["horizon"], dt=c["dt"], history_len=c["history_len"],
+                         history_dt=c["history_dt"], max_candidates=c["max_candidates"])
+
+
+def build_core(cfg: TrainConfig, fcfg: FeatureConfig, normalizer: RangeNormalizer, anchors: np.ndarray | None) -> PredictorCore:
+    K = 1 if cfg.method == "regression" else cfg.num_modes
+    mcfg = ModelConfig(num_modes=K, horizon=fcfg.horizon, history_len=fcfg.history_len,
+                       max_candidates=fcfg.max_candidates, d_model=cfg.d_model, n_heads=cfg.n_heads,
+                       n_layers=cfg.n_layers, ffn_dim=cfg.ffn_dim)
+    dcfg = DiffusionConfig(method=cfg.method, trunc_steps=cfg.trunc_steps, infer_steps=cfg.infer_steps,
+                           vanilla_steps=cfg.vanilla_steps, cls_weight=cfg.cls_weight)
+    model = TrajectoryDenoiser(mcfg)
+    return PredictorCore(model, dcfg, normalizer, None if anchors is None else torch.as_tensor(anchors))
+
+
+def _to_torch(ctx: dict[str, np.ndarray], idx=None) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(v if idx is None else v[idx]) for k, v in ctx.items()}
+
+
+def evaluate_core(core: PredictorCore, ctx: dict[str, np.ndarray], targets_norm: np.ndarray, batch: int = 512,
+                  seed: int = 0) -> dict[str, float]:
+    """Selected-mode and min-over-modes position ADE/FDE (cm) of normalised targets."""
+    core.model.eval()
+    gen = torch.Generator().manual_seed(seed)
+    gt = core.normalizer.denormalize(targets_norm.astype(np.float64))
+    sel_err, min_ade = [], []
+    for s in range(0, len(gt), batch):
+        idx = np.arange(s, min(s + batch, len(gt)))
+        traj, logits = core.sample(_to_torch(ctx, idx), generator=gen)
+        traj = core.normalizer.denormalize(traj.numpy().astype(np.float64))
+        err = np.linalg.norm(traj[..., :3] - gt[idx, None, :, :3], axis=-1)  # B, K, T
+        k = logits.numpy().argmax(1)
+        sel_err.append(err[np.arange(len(idx)), k])
+        min_ade.append(err.mean(-1).min(-1))
+    e = np.concatenate(sel_err)
+    return {"ade_cm": 100 * float(e.mean()), "fde_cm": 100 * float(e[:, -1].mean()),
+            "min_ade_cm": 100 * float(np.concatenate(min_ade).mean())}
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Train and save the best checkpoint; returns the summary written into its meta."""
+    from tqdm import tqdm
+
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    data_dir = Path(cfg.data)
+    tr, va = load_split(data_dir / "train.npz"), load_split(data_dir / "val.npz")
+    fcfg = feature_config_of(tr)
+    t0 = time.perf_counter()
+    ctx_tr, y_tr = prepare(tr, fcfg)
+    ctx_va, y_va = prepare(va, fcfg)
+    normalizer = RangeNormalizer.fit(y_tr)
+    yn_tr, yn_va = normalizer.normalize(y_tr), normalizer.normalize(y_va)
+    anchors = fit_anchors(yn_tr, cfg.num_modes, seed=cfg.seed) if cfg.method == "truncated" else None
+    core = build_core(cfg, fcfg, normalizer, anchors)
+    model = core.model
+    n_params = sum(p.numel() for p in model.parameters())
+    prep_s = time.perf_counter() - t0
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = max(1, math.ceil(len(yn_tr) / cfg.batch_size))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    history: list[dict] = []
+    best = {"ade_cm": math.inf}
+    out = Path(cfg.out)
+    budget = cfg.minutes * 60.0
+    t_train = time.perf_counter()
+    total_steps = cfg.epochs * steps_per_epoch
+    step = 0
+    meta_base = {
+        "command": " ".join(["dynamoma", *sys.argv[1:]]) if sys.argv else "",
+        "train_config": asdict(cfg), "train_frames": int(len(tr)), "val_frames": int(len(va)),
+        "train_episodes": int(tr.meta.get("episodes", -1)), "val_episodes": int(va.meta.get("episodes", -1)),
+        "data_meta": {"settings": tr.settings, "train_objects": tr.meta["objects"], "collect_config": tr.meta["config"]},
+        "parameters": int(n_params),
+    }
+    bar = tqdm(total=cfg.epochs, desc=f"train {cfg.method}", unit="ep", disable=not cfg.progress)
+    for epoch in range(1, cfg.epochs + 1):
+        model.train()
+        perm = rng.permutation(len(yn_tr))
+        losses, l1s = [], []
+        for s in range(0, len(perm), cfg.batch_size):
+            idx = perm[s : s + cfg.batch_size]
+            lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * min(step / max(total_steps, 1), 1.0)))
+            for g in opt.param_groups:
+                g["lr"] = lr
+            loss, parts = core.loss(_to_torch(ctx_tr, idx), torch.from_numpy(yn_tr[idx]), generator=gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            losses.append(float(loss.detach()))
+            l1s.append(parts["l1"])
+            step += 1
+        rec = {"epoch": epoch, "loss": float(np.mean(losses)), "l1": float(np.mean(l1s)),
+               "time_s": time.perf_counter() - t_train}
+        out_of_time = time.perf_counter() - t_train > budget
+        if epoch % cfg.val_every == 0 or epoch == cfg.epochs or out_of_time:
+            rec.update({f"val_{k}": v for k, v in evaluate_core(core, ctx_va, yn_va, seed=cfg.seed).items()})
+            if rec["val_ade_cm"] < best["ade_cm"]:
+                best = {"ade_cm": rec["val_ade_cm"], "fde_cm": rec["val_fde_cm"],
+                        "min_ade_cm": rec["val_min_ade_cm"], "epoch": epoch}
+                save_checkpoint(out, core, fcfg, meta={**meta_base, "best_val": best, "epochs_run": epoch})
+        history.append(rec)
+        bar.set_postfix(loss=f"{rec['loss']:.4f}", val_ade=f"{rec.get('val_ade_cm', float('nan')):.2f}cm")
+        bar.update(1)
+        if out_of_time:
+            break
+    bar.close()
+    summary = {**meta_base, "best_val": best, "epochs_run": len(history), "prepare_s": prep_s,
+               "train_s": time.perf_counter() - t_train}
+    # re-save the best with the final summary (weights of the best epoch)
+    from dynamoma.predict.checkpoint import load_checkpoint
+
+    best_core, _, _ = load_checkpoint(out)
+    save_checkpoint(out, best_core, fcfg, meta=summary)
+    hist_path = out.with_name(out.stem + ".history.json")
+    hist_path.write_text(json.dumps({"summary": summary, "history": history}, indent=2))
+    _plot_curve(history, out.with_name(out.stem + ".png"), cfg.method)
+    print(json.dumps({"checkpoint": str(out), "best_val": best, "epochs_run": len(history),
+                      "train_s": round(summary["train_s"], 1), "parameters": n_params}, indent=2))
+    return summary
+
+
+def _plot_curve(history: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax[0].plot(ep, [h["loss"] for h in history], label="loss")
+    ax[0].plot(ep, [h["l1"] for h in history], label="L1 (positive mode)")
+    ax[0].set_xlabel("epoch"); ax[0].set_yscale("log"); ax[0].legend(); ax[0].set_title(f"{title}: training")
+    v = [h for h in history if "val_ade_cm" in h]
+    ax[1].plot([h["epoch"] for h in v], [h["val_ade_cm"] for h in v], label="ADE (selected)")
+    ax[1].plot([h["epoch"] for h in v], [h["val_min_ade_cm"] for h in v], label="minADE")
+    ax[1].set_xlabel("epoch"); ax[1].set_ylabel("cm"); ax[1].legend(); ax[1].set_title("validation")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
