@@ -14,7 +14,9 @@ from pathlib import Path
 
 
 def measure(grasp_source: str, setting: str, steps: int, seed: int = 0) -> dict[str, float]:
-    """Run ``steps`` control steps of the ``kf`` agent (resetting when an episode ends)."""
+    """Time ``steps`` control steps (agent + environment step) of the ``kf`` agent,
+    resetting when an episode ends; the resets themselves are not timed. The physical
+    grasp check after a trigger is part of that step's time."""
     from dynamoma.agents import make_agent
     from dynamoma.sim.env import DommEnv
 
@@ -25,21 +27,22 @@ def measure(grasp_source: str, setting: str, steps: int, seed: int = 0) -> dict[
     # One warm-up step: GL context, annotation cache, solver set-up.
     obs, *_, info = env.step(agent.act(obs, info))
     env._timing = dict.fromkeys(env._timing, 0.0)
-    agent_time, done, n_reset = 0.0, 0, 0
-    t0 = time.perf_counter()
+    agent_time, step_time, done, n_reset = 0.0, 0.0, 0, 0
     while done < steps:
         ta = time.perf_counter()
         action = agent.act(obs, info)
-        agent_time += time.perf_counter() - ta
+        tb = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
+        agent_time += tb - ta
+        step_time += time.perf_counter() - tb
         done += 1
-        if terminated or truncated:
+        if terminated or truncated:  # resets (new object, annotation loading) are not timed
             timing = dict(env._timing)
             n_reset += 1
             obs, info = env.reset(seed=seed + n_reset)
             agent.reset()
             env._timing = {k: v + timing[k] for k, v in env._timing.items()}
-    wall = time.perf_counter() - t0
+    wall = agent_time + step_time
     env.close()
     out = {"steps_per_s": done / wall, "ms_per_step": 1000 * wall / done, "agent_ms": 1000 * agent_time / done}
     out.update({f"{k}_ms": 1000 * v / done for k, v in env._timing.items()})
