@@ -15,7 +15,11 @@ import numpy as np
 __all__ = ["fit_anchors", "closest_anchor"]
 
 
-def fit_anchors(trajectories: np.ndarray, k: int = 20, seed: int = 0, n_init: int = 4) -> np.ndarray:
+def fit_anchors(trajectories: np.ndarray, k: int = 20, seed: int = 0, n_init: int = 4,
+                weights: np.ndarray | None = None) -> np.ndarray:
+    """``weights`` (T, D), optional: cluster on ``trajectories * weights`` (e.g. metres on
+    the positions, 0 on the rotations); each centre is then the mean of its cluster's
+    (unweighted) trajectories."""
     from sklearn.cluster import KMeans
 
     x = np.asarray(trajectories, dtype=np.float64)
@@ -24,10 +28,17 @@ def fit_anchors(trajectories: np.ndarray, k: int = 20, seed: int = 0, n_init: in
     n, T, D = x.shape
     if n < k:
         raise ValueError(f"fit_anchors needs at least k={k} trajectories, got {n}")
-    km = KMeans(n_clusters=k, n_init=n_init, random_state=seed).fit(x.reshape(n, -1))
+    if weights is None:
+        km = KMeans(n_clusters=k, n_init=n_init, random_state=seed).fit(x.reshape(n, -1))
+        centres = km.cluster_centers_
+    else:
+        w = np.broadcast_to(np.asarray(weights, dtype=np.float64), (T, D))
+        km = KMeans(n_clusters=k, n_init=n_init, random_state=seed).fit((x * w).reshape(n, -1))
+        centres = np.stack([x[km.labels_ == j].mean(0) if np.any(km.labels_ == j) else km.cluster_centers_[j].reshape(T, D) / np.where(w == 0, 1, w)
+                            for j in range(k)]).reshape(k, -1)
     counts = np.bincount(km.labels_, minlength=k)
     order = np.argsort(-counts, kind="stable")
-    return km.cluster_centers_[order].reshape(k, T, D).astype(np.float32)
+    return centres[order].reshape(k, T, D).astype(np.float32)
 
 
 def closest_anchor(trajectories: np.ndarray, anchors: np.ndarray) -> np.ndarray:

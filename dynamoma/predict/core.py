@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 
 from dynamoma.predict.losses import closest_anchor_torch, multimode_loss
@@ -47,12 +48,31 @@ class DiffusionConfig:
     vanilla_steps: int = 10
     clip: float = 2.0
     cls_weight: float = 1.0
+    # positive-mode assignment (truncated): "full" = Euclidean over all normalised elements;
+    # "position" = Euclidean over the positions in metres (what ADE measures)
+    assign: str = "full"
+    # what the confidences learn to pick: "anchor" = the assigned (positive) mode;
+    # "prediction" = the mode whose *prediction* has the smallest position error (m)
+    cls_target: str = "anchor"
+    cls_loss: str = "bce"
+    # which mode ``select`` returns: "argmax" = the most confident; "risk" = the mode with the
+    # smallest expected position distance (m) to the others under the confidences (the
+    # minimum-Bayes-risk choice; no ground truth involved)
+    select: str = "argmax"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if not 1 <= self.trunc_steps <= self.num_train_steps:
             raise ValueError("trunc_steps must be in [1, num_train_steps]")
+        if self.assign not in ("full", "position"):
+            raise ValueError(f"assign must be 'full' or 'position', got {self.assign!r}")
+        if self.cls_target not in ("anchor", "prediction"):
+            raise ValueError(f"cls_target must be 'anchor' or 'prediction', got {self.cls_target!r}")
+        if self.select not in ("argmax", "risk"):
+            raise ValueError(f"select must be 'argmax' or 'risk', got {self.select!r}")
+        if self.cls_loss not in ("bce", "focal"):
+            raise ValueError(f"cls_loss must be 'bce' or 'focal', got {self.cls_loss!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -74,6 +94,41 @@ class PredictorCore:
         if diffusion.method == "regression" and K != 1:
             raise ValueError("the regression method needs num_modes = 1")
         self.anchors = None if anchors is None else torch.as_tensor(anchors, dtype=torch.float32)
+        # per-element weights (T, 9) that turn normalised differences into metres on the
+        # positions and ignore the rotations (for "position" assignment / cls targets)
+        scale = torch.as_tensor(normalizer.denormalize(np.ones((T, 9))) - normalizer.denormalize(np.zeros((T, 9))),
+                                dtype=torch.float32)
+        self.pos_weight = torch.zeros(T, 9)
+        self.pos_weight[:, :3] = scale[:, :3]
+
+    def position_error(self, pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+        """Mean position error (m) over the horizon (B, K) of normalised ``pred`` (B, K, T, 9)
+        to normalised ``gt`` (B, T, 9)."""
+        d = ((pred - gt[:, None]) * self.pos_weight)[..., :3]
+        return d.norm(dim=-1).mean(-1)
+
+    @staticmethod
+    def confidences(logits):
+        """Confidences (B, K) summing to 1: the sigmoids of the logits, normalised."""
+        c = torch.sigmoid(torch.as_tensor(logits, dtype=torch.float64))
+        s = c.sum(-1, keepdim=True)
+        return torch.where(s > 0, c / s.clamp_min(1e-300), torch.full_like(c, 1.0 / c.shape[-1]))
+
+    def select(self, traj: torch.Tensor, logits: torch.Tensor, rule: str | None = None) -> torch.Tensor:
+        """Index (B,) of the selected mode of normalised ``traj`` (B, K, T, 9)."""
+        rule = rule or self.cfg.select
+        if rule == "argmax" or traj.shape[1] == 1:
+            return logits.argmax(-1)
+        p = self.confidences(logits).to(traj.dtype)
+        pos = (traj * self.pos_weight)[..., :3]  # metres, up to a per-element offset
+        d = (pos[:, :, None] - pos[:, None]).norm(dim=-1).mean(-1)  # B, K, K
+        return (d * p[:, None, :]).sum(-1).argmin(-1)
+
+    def assign_positive(self, gt: torch.Tensor) -> torch.Tensor:
+        """Index (B,) of the positive anchor of each normalised ``gt`` (B, T, 9)."""
+        if self.cfg.assign == "position":
+            return closest_anchor_torch(gt * self.pos_weight, self.anchors * self.pos_weight)
+        return closest_anchor_torch(gt, self.anchors)
 
     @property
     def method(self) -> str:
@@ -100,10 +155,12 @@ class PredictorCore:
         noisy = self._clamp(self.schedule.add_noise(x0, t[:, None], noise))
         pred, logits = self.model(noisy, t, context)
         if m == "truncated":
-            pos = closest_anchor_torch(gt, self.anchors)
-            return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight)
+            pos = self.assign_positive(gt)
+            cpos = self.position_error(pred.detach(), gt).argmin(1) if self.cfg.cls_target == "prediction" else None
+            return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight, cls_positive=cpos,
+                                  cls_loss=self.cfg.cls_loss)
         pos = (pred.detach() - gt[:, None]).abs().mean(dim=(2, 3)).argmin(1)
-        return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight, regress_all=True)
+        return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight, regress_all=True, cls_loss=self.cfg.cls_loss)
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()

@@ -8,7 +8,8 @@ All three are a :class:`~dynamoma.predict.core.PredictorCore` plus the feature
 extraction of :mod:`dynamoma.predict.features`; :func:`load_predictor` gives the right one
 for a checkpoint. ``predict(history)`` returns K trajectories (K x T x 9, world frame,
 step j = j * dt s after the newest history time), confidences (the sigmoid of the logits,
-normalised to sum to 1) and the index of the most confident mode.
+normalised to sum to 1) and the index of the selected mode (the most confident one, or
+with ``select = "risk"`` the minimum-Bayes-risk one: see :meth:`PredictorCore.select`).
 
 Determinism: the initial noise of every call comes from a generator seeded with
 ``seed``, so the same history always gives the same prediction (no hidden state).
@@ -97,14 +98,13 @@ class LearnedPredictor:
         finally:
             if self.num_threads:
                 torch.set_num_threads(old)
+        selected = self.core.select(traj, logits).numpy()
+        confs = self.core.confidences(logits).numpy()
         traj = self.core.normalizer.denormalize(traj.numpy().astype(np.float64))
-        logits = logits.numpy().astype(np.float64)
         out = []
-        for f, tr, lg in zip(feats, traj, logits):
+        for f, tr, conf, k in zip(feats, traj, confs, selected):
             world = frame_to_world(tr, f.frame)
-            conf = 1.0 / (1.0 + np.exp(-lg))
-            conf = conf / conf.sum() if conf.sum() > 0 else np.full(len(conf), 1.0 / len(conf))
-            out.append(Prediction(trajectories=world, confidences=conf, selected=int(np.argmax(lg))))
+            out.append(Prediction(trajectories=world, confidences=conf, selected=int(k)))
         return out
 
 

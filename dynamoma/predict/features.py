@@ -220,3 +220,31 @@ def stack_features(feats: list[Features]) -> dict[str, np.ndarray]:
         "candidates": np.stack([f.candidates for f in feats]),
         "candidates_mask": np.stack([f.candidates_mask for f in feats]),
     }
+
+
+# --------------------------------------------------------------------------- augmentation
+# Mirror about F's x-z plane (y -> -y): the world reflected through the vertical plane of the
+# camera heading. Positions get S = diag(1, -1, 1); a rotation M expressed in F becomes the
+# proper rotation S M S (relative rotations exactly; absolute ones with the body y axis
+# negated, i.e. the same symmetric gripper / camera frame mirrored), whose r6 is
+# [S c1, -S c2] = r6 * [1, -1, 1, -1, 1, -1]. Times, scores and masks are unchanged.
+_POS_SIGN = np.array([1.0, -1.0, 1.0])
+_R6_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+_CAM_SIGN = np.concatenate([[1.0], _POS_SIGN, _R6_SIGN])
+_OBJ_SIGN = np.concatenate([[1.0], _POS_SIGN, _R6_SIGN, _POS_SIGN, _R6_SIGN, _R6_SIGN])
+_CAND_SIGN = np.concatenate([_POS_SIGN, _R6_SIGN, [1.0]])
+_TRAJ_SIGN = np.concatenate([_POS_SIGN, _R6_SIGN])
+
+
+def mirror_context(ctx: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The stacked features (:func:`stack_features`) of the mirrored scenes (y -> -y in F)."""
+    out = dict(ctx)
+    out["camera"] = (ctx["camera"] * _CAM_SIGN).astype(ctx["camera"].dtype)
+    out["obj"] = (ctx["obj"] * _OBJ_SIGN).astype(ctx["obj"].dtype)
+    out["candidates"] = (ctx["candidates"] * _CAND_SIGN).astype(ctx["candidates"].dtype)
+    return out
+
+
+def mirror_trajectories(traj: np.ndarray) -> np.ndarray:
+    """Frame-relative trajectories (..., 9) of the mirrored scene (y -> -y in F)."""
+    return (traj * _TRAJ_SIGN).astype(traj.dtype)

@@ -27,7 +27,8 @@ from dynamoma.predict.anchors import fit_anchors
 from dynamoma.predict.checkpoint import save_checkpoint
 from dynamoma.predict.core import DiffusionConfig, PredictorCore
 from dynamoma.predict.data import SequenceData, load_split
-from dynamoma.predict.features import FeatureConfig, encode_history, stack_features, world_to_frame
+from dynamoma.predict.features import (FeatureConfig, encode_history, mirror_context, mirror_trajectories,
+                                      stack_features, world_to_frame)
 from dynamoma.predict.model import ModelConfig, TrajectoryDenoiser
 from dynamoma.predict.normalize import RangeNormalizer
 
@@ -52,6 +53,13 @@ class TrainConfig:
     minutes: float = 10.0
     val_every: int = 1
     cls_weight: float = 1.0
+    cls_loss: str = "bce"  # "bce" | "focal"
+    assign: str = "full"  # positive-anchor assignment and anchor clustering: "full" | "position"
+    cls_target: str = "anchor"  # "anchor" | "prediction"
+    dropout: float = 0.0
+    mirror: bool = False  # add the y -> -y mirrored copy of every training frame
+    select: str = "argmax"  # mode selection at inference (and validation): "argmax" | "risk"
+    patience: int = 0  # stop after this many validations without a better val ADE (0: off)
     trunc_steps: int = 50
     infer_steps: int = 2
     vanilla_steps: int = 10
@@ -95,9 +103,10 @@ def build_core(cfg: TrainConfig, fcfg: FeatureConfig, normalizer: RangeNormalize
     K = 1 if cfg.method == "regression" else cfg.num_modes
     mcfg = ModelConfig(num_modes=K, horizon=fcfg.horizon, history_len=fcfg.history_len,
                        max_candidates=fcfg.max_candidates, d_model=cfg.d_model, n_heads=cfg.n_heads,
-                       n_layers=cfg.n_layers, ffn_dim=cfg.ffn_dim)
+                       n_layers=cfg.n_layers, ffn_dim=cfg.ffn_dim, dropout=cfg.dropout)
     dcfg = DiffusionConfig(method=cfg.method, trunc_steps=cfg.trunc_steps, infer_steps=cfg.infer_steps,
-                           vanilla_steps=cfg.vanilla_steps, cls_weight=cfg.cls_weight)
+                           vanilla_steps=cfg.vanilla_steps, cls_weight=cfg.cls_weight, assign=cfg.assign,
+                           cls_target=cfg.cls_target, cls_loss=cfg.cls_loss, select=cfg.select)
     model = TrajectoryDenoiser(mcfg)
     return PredictorCore(model, dcfg, normalizer, None if anchors is None else torch.as_tensor(anchors))
 
@@ -112,18 +121,20 @@ def evaluate_core(core: PredictorCore, ctx: dict[str, np.ndarray], targets_norm:
     core.model.eval()
     gen = torch.Generator().manual_seed(seed)
     gt = core.normalizer.denormalize(targets_norm.astype(np.float64))
-    sel_err, min_ade = [], []
+    sel_err, min_ade, hit = [], [], []
     for s in range(0, len(gt), batch):
         idx = np.arange(s, min(s + batch, len(gt)))
-        traj, logits = core.sample(_to_torch(ctx, idx), generator=gen)
-        traj = core.normalizer.denormalize(traj.numpy().astype(np.float64))
+        traj_n, logits = core.sample(_to_torch(ctx, idx), generator=gen)
+        traj = core.normalizer.denormalize(traj_n.numpy().astype(np.float64))
         err = np.linalg.norm(traj[..., :3] - gt[idx, None, :, :3], axis=-1)  # B, K, T
-        k = logits.numpy().argmax(1)
+        k = core.select(traj_n, logits).numpy()
         sel_err.append(err[np.arange(len(idx)), k])
         min_ade.append(err.mean(-1).min(-1))
+        hit.append(k == err.mean(-1).argmin(-1))
     e = np.concatenate(sel_err)
     return {"ade_cm": 100 * float(e.mean()), "fde_cm": 100 * float(e[:, -1].mean()),
-            "min_ade_cm": 100 * float(np.concatenate(min_ade).mean())}
+            "min_ade_cm": 100 * float(np.concatenate(min_ade).mean()),
+            "sel_best": float(np.concatenate(hit).mean())}  # how often the selected mode is the best one
 
 
 def train(cfg: TrainConfig) -> dict:
@@ -140,9 +151,19 @@ def train(cfg: TrainConfig) -> dict:
     t0 = time.perf_counter()
     ctx_tr, y_tr = prepare(tr, fcfg)
     ctx_va, y_va = prepare(va, fcfg)
+    if cfg.mirror:
+        m_ctx = mirror_context(ctx_tr)
+        ctx_tr = {k: np.concatenate([v, m_ctx[k]]) for k, v in ctx_tr.items()}
+        y_tr = np.concatenate([y_tr, mirror_trajectories(y_tr)])
     normalizer = RangeNormalizer.fit(y_tr)
     yn_tr, yn_va = normalizer.normalize(y_tr), normalizer.normalize(y_va)
-    anchors = fit_anchors(yn_tr, cfg.num_modes, seed=cfg.seed) if cfg.method == "truncated" else None
+    anchors = None
+    if cfg.method == "truncated":
+        w = None
+        if cfg.assign == "position":  # cluster on the positions in metres
+            w = np.zeros(yn_tr.shape[1:])
+            w[:, :3] = (normalizer.denormalize(np.ones(w.shape)) - normalizer.denormalize(np.zeros(w.shape)))[:, :3]
+        anchors = fit_anchors(yn_tr, cfg.num_modes, seed=cfg.seed, weights=w)
     core = build_core(cfg, fcfg, normalizer, anchors)
     model = core.model
     n_params = sum(p.numel() for p in model.parameters())
@@ -153,6 +174,7 @@ def train(cfg: TrainConfig) -> dict:
     rng = np.random.default_rng(cfg.seed)
     history: list[dict] = []
     best = {"ade_cm": math.inf}
+    since_best = 0
     out = Path(cfg.out)
     budget = cfg.minutes * 60.0
     t_train = time.perf_counter()
@@ -169,7 +191,7 @@ def train(cfg: TrainConfig) -> dict:
     for epoch in range(1, cfg.epochs + 1):
         model.train()
         perm = rng.permutation(len(yn_tr))
-        losses, l1s = [], []
+        losses, l1s, accs = [], [], []
         for s in range(0, len(perm), cfg.batch_size):
             idx = perm[s : s + cfg.batch_size]
             lr = cfg.lr * 0.5 * (1 + math.cos(math.pi * min(step / max(total_steps, 1), 1.0)))
@@ -182,8 +204,9 @@ def train(cfg: TrainConfig) -> dict:
             opt.step()
             losses.append(float(loss.detach()))
             l1s.append(parts["l1"])
+            accs.append(parts["acc"])
             step += 1
-        rec = {"epoch": epoch, "loss": float(np.mean(losses)), "l1": float(np.mean(l1s)),
+        rec = {"epoch": epoch, "loss": float(np.mean(losses)), "l1": float(np.mean(l1s)), "acc": float(np.mean(accs)),
                "time_s": time.perf_counter() - t_train}
         out_of_time = time.perf_counter() - t_train > budget
         if epoch % cfg.val_every == 0 or epoch == cfg.epochs or out_of_time:
@@ -192,10 +215,13 @@ def train(cfg: TrainConfig) -> dict:
                 best = {"ade_cm": rec["val_ade_cm"], "fde_cm": rec["val_fde_cm"],
                         "min_ade_cm": rec["val_min_ade_cm"], "epoch": epoch}
                 save_checkpoint(out, core, fcfg, meta={**meta_base, "best_val": best, "epochs_run": epoch})
+                since_best = 0
+            else:
+                since_best += 1
         history.append(rec)
         bar.set_postfix(loss=f"{rec['loss']:.4f}", val_ade=f"{rec.get('val_ade_cm', float('nan')):.2f}cm")
         bar.update(1)
-        if out_of_time:
+        if out_of_time or (cfg.patience and since_best >= cfg.patience):
             break
     bar.close()
     summary = {**meta_base, "best_val": best, "epochs_run": len(history), "prepare_s": prep_s,

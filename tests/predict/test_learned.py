@@ -10,7 +10,7 @@ from dynamoma.predict.anchors import closest_anchor, fit_anchors
 from dynamoma.predict.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
 from dynamoma.predict.core import PredictorCore
 from dynamoma.predict.diffusion import DiffusionPredictor, RegressionPredictor, VanillaDiffusionPredictor, load_predictor
-from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, world_to_frame
+from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features, world_to_frame
 from dynamoma.predict.interface import History
 from dynamoma.predict.losses import closest_anchor_torch, multimode_loss
 from dynamoma.predict.normalize import RangeNormalizer
@@ -259,3 +259,86 @@ def test_normalizer_round_trip():
     assert np.percentile(np.abs(n.normalize(x)), 95) <= 1.0
     with pytest.raises(ValueError):
         RangeNormalizer(np.zeros(3), np.zeros(3))
+
+
+def test_mirror_augmentation_is_the_mirrored_scene():
+    """mirror_context / mirror_trajectories equal the features of the scene reflected
+    through the vertical plane of the camera heading (y -> -y in F)."""
+    from dynamoma.predict.features import mirror_context, mirror_trajectories
+
+    rng = np.random.default_rng(5)
+    h, target = synthetic_sample(rng)
+    f = encode_history(h, FeatureConfig())
+    o, RF = f.frame.origin, f.frame.R
+    W = RF @ np.diag([1.0, -1.0, 1.0]) @ RF.T  # the reflection (det -1), through o
+    S = np.diag([1.0, -1.0, 1.0])
+
+    def mirror(T):
+        T = np.array(T, dtype=float)
+        T[..., :3, :3] = W @ T[..., :3, :3] @ S  # proper again: the body y axis negated
+        T[..., :3, 3] = o + (T[..., :3, 3] - o) @ W.T
+        return T
+
+    m = History(
+        times=h.times, grasps=matrix_to_pose9(mirror(pose9_to_matrix(h.grasps))), object_poses=mirror(h.object_poses),
+        camera_poses=mirror(h.camera_poses),
+        candidates=np.c_[matrix_to_pose9(mirror(pose9_to_matrix(h.candidates[:, :9]))), h.candidates[:, 9]],
+    )
+    g = encode_history(m, FeatureConfig())
+    np.testing.assert_allclose(g.frame.origin, o, atol=1e-9)
+    np.testing.assert_allclose(g.frame.R, RF, atol=1e-9)
+    fm = mirror_context(stack_features([f]))
+    gs = stack_features([g])
+    for k in ("camera", "obj", "candidates"):
+        np.testing.assert_allclose(fm[k], gs[k], atol=1e-5)
+    rel = world_to_frame(target, f.frame)
+    rel_m = world_to_frame(matrix_to_pose9(mirror(pose9_to_matrix(target))), g.frame)
+    np.testing.assert_allclose(mirror_trajectories(rel), rel_m, atol=1e-6)
+
+
+def test_focal_loss_and_a_separate_classification_positive():
+    pred = torch.zeros(2, 4, 8, 9)
+    gt = torch.zeros(2, 8, 9)
+    pos = torch.tensor([0, 1])
+    cpos = torch.tensor([3, 2])
+    for kind in ("bce", "focal"):
+        logits = torch.zeros(2, 4, requires_grad=True)
+        loss, parts = multimode_loss(pred, logits, gt, pos, cls_positive=cpos, cls_loss=kind)
+        loss.backward()
+        g = logits.grad
+        assert g[0, 3] < 0 and g[1, 2] < 0 and g[0, 0] > 0 and g[1, 1] > 0, kind  # pushes cpos, not pos
+    # the focal loss down-weights confident, correct logits
+    easy = torch.tensor([[-6.0, -6.0, -6.0, 6.0]])
+    hard = torch.tensor([[0.0, 0.0, 0.0, 0.0]])
+    f = lambda lg: multimode_loss(pred[:1], lg, gt[:1], pos[:1], cls_positive=cpos[:1], cls_loss="focal")[1]["cls"]
+    assert f(easy) < 1e-3 * f(hard)
+    with pytest.raises(ValueError):
+        multimode_loss(pred, torch.zeros(2, 4), gt, pos, cls_loss="nope")
+
+
+def test_position_assignment_ignores_the_rotations_and_risk_selection():
+    from dynamoma.predict.core import DiffusionConfig
+    from dynamoma.predict.model import ModelConfig, TrajectoryDenoiser
+    from dynamoma.predict.normalize import RangeNormalizer
+
+    anchors = torch.zeros(2, 8, 9)
+    anchors[0, :, 0] = 0.5  # anchor 0: right position, very wrong rotation elements
+    anchors[0, :, 3:] = 5.0
+    anchors[1, :, 0] = -0.5  # anchor 1: wrong position, exact rotation elements
+    gt = torch.zeros(1, 8, 9)
+    gt[0, :, 0] = 0.5
+    norm = RangeNormalizer.identity((8, 9))
+    model = TrajectoryDenoiser(ModelConfig(num_modes=2))
+    full = PredictorCore(model, DiffusionConfig(), norm, anchors)
+    posi = PredictorCore(model, DiffusionConfig(assign="position"), norm, anchors)
+    assert full.assign_positive(gt).tolist() == [1] and posi.assign_positive(gt).tolist() == [0]
+    np.testing.assert_allclose(posi.position_error(anchors[None], gt)[0].numpy(), [0.0, 1.0], atol=1e-6)
+    # risk selection: two modes agree, a third (slightly more confident) is an outlier
+    traj = torch.zeros(1, 3, 8, 9)
+    traj[0, 2, :, 0] = 1.0
+    logits = torch.tensor([[0.0, 0.0, 0.5]])
+    core3 = PredictorCore(TrajectoryDenoiser(ModelConfig(num_modes=3)), DiffusionConfig(method="vanilla"), norm, None)
+    assert core3.select(traj, logits, "argmax").tolist() == [2]
+    assert core3.select(traj, logits, "risk").tolist() in ([0], [1])
+    with pytest.raises(ValueError):
+        DiffusionConfig(assign="nope")
