@@ -97,7 +97,7 @@ def plot_paths(paths_by_mode: dict[str, dict[str, np.ndarray]], path: Path) -> P
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controller", default="kf", choices=sorted(AGENTS))
+    p.add_argument("--controller", default="dynamoma", choices=sorted(AGENTS))
     p.add_argument("--seeds", type=int, default=2, help="episodes per mode (seeds 0..N-1)")
     p.add_argument("--modes", default="handover_easy,handover_hard")
     p.add_argument("--grasp-source", default="camera", choices=["camera", "annotations"])
