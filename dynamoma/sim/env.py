@@ -271,7 +271,7 @@ class DommEnv(gym.Env):
         from dynamoma.sim.scene import OVERVIEW_CAMERA
 
         if self._overview is None or self._overview[0] is not self.world:
-            self._overview = (self.world, make_renderer(self.world.model, 480, 360))
+            self._overview = (self.world, make_renderer(self.world.model, 640, 480))
         r = self._overview[1]
         r.update_scene(self.world.data, camera=OVERVIEW_CAMERA)
         return r.render().copy()

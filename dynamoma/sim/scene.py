@@ -38,5 +38,6 @@ def build_scene(
     world = spec.worldbody
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[20, 20, 0.1], material="floor")
     world.add_light(name="sun", pos=[0, 0, 6], dir=[0.2, 0.1, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, diffuse=[0.7, 0.7, 0.7])
-    world.add_camera(name=OVERVIEW_CAMERA, pos=[2.6, -2.4, 1.9], xyaxes=[0.68, 0.73, 0, -0.3, 0.28, 0.91])
+    # Looks at the workspace in front of the robot, where objects are met.
+    world.add_camera(name=OVERVIEW_CAMERA, pos=[1.2, -2.4, 1.5], xyaxes=[0.992, 0.124, 0, -0.045, 0.363, 0.931])
     return spec
