@@ -50,13 +50,14 @@ def run_episode(env: DommEnv, controller: str, seed: int, record: bool) -> tuple
 
 
 def _frame(env: DommEnv) -> np.ndarray:
-    """Third-person view with the wrist camera's RGB image inset (2x) at the top left."""
+    """Third-person view with the wrist camera's RGB image inset (2x) at the bottom right."""
     scene = env.render()
     wrist = env.world.render_wrist(rgb=True).rgb
     inset = np.kron(wrist, np.ones((2, 2, 1), dtype=np.uint8))
     h, w = inset.shape[:2]
-    scene[2 : 6 + h, 2 : 6 + w] = 255
-    scene[4 : 4 + h, 4 : 4 + w] = inset
+    H, W = scene.shape[:2]
+    scene[H - h - 6 : H - 2, W - w - 6 : W - 2] = 255
+    scene[H - h - 4 : H - 4, W - w - 4 : W - 4] = inset
     return scene
 
 
