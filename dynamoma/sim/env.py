@@ -417,4 +417,4 @@ class DommEnv(gym.Env):
         for _ in range(max(1, int(round(self.carry_time / dt)))):
             cmd, _ = self.controller.step(w.q(), Targets(tcp=lift), dt=dt)
             w.step(cmd.u, 0.0, dt)
-        return w.finger_contacts() == 2 and w.object_pose()[2, 3] > z0 + 0.03
+        return bool(w.finger_contacts() == 2 and w.object_pose()[2, 3] > z0 + 0.03)

@@ -197,7 +197,7 @@ def run_benchmark(
 
 
 def _json_default(x: Any):
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
     if isinstance(x, np.ndarray):
         return x.tolist()

@@ -123,6 +123,8 @@ def test_runner_records_a_crash_as_a_failed_trial(cache):
     rec = run_trial(bad, "reactive", seed=0, grasp_source="annotations", cache_dir=cache)
     assert rec["error"] and "unknown object" in rec["error"] and rec["grasp"] is False and rec["steps"] == 900
     good = run_trial(_static(30), "reactive", seed=0, grasp_source="annotations", cache_dir=cache)
+    # Records are plain JSON types (numpy bools would be written as strings).
+    assert all(type(good[k]) is bool for k in ("triggered", "gaze", "grasp", "grasp_strict", "physical"))
     agg = aggregate([rec | {"setting": "static"}, good])
     assert agg["static"]["trials"] == 2 and agg["static"]["errors"] == 1
     assert agg["static"]["EStep"] == pytest.approx((900 + (good["steps"] if good["grasp"] else 900)) / 2)
