@@ -31,6 +31,7 @@ FORMAT_VERSION = 1
 
 
 def save_checkpoint(path: str | Path, core: PredictorCore, features: FeatureConfig, meta: dict | None = None) -> Path:
+    """Write the network, its configs, normaliser, anchors and ``meta`` with a format version."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     from dataclasses import asdict

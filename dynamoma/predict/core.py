@@ -38,6 +38,10 @@ METHODS = ("truncated", "vanilla", "regression")
 
 @dataclass(frozen=True)
 class DiffusionConfig:
+    """Diffusion and loss settings: ``method`` (``truncated`` = anchor-based, ``vanilla`` =
+    from pure noise, ``regression`` = single mode), the scaled-linear schedule (1000 steps,
+    beta 1e-4 .. 0.02), ``trunc_steps`` = T_trunc, DDIM ``infer_steps``, and the loss terms."""
+
     method: str = "truncated"
     num_train_steps: int = 1000
     beta_start: float = 1e-4

@@ -54,6 +54,10 @@ ALL_SETTINGS = ("frontal", "lateral", "chasing", "handover_easy", "handover_hard
 
 @dataclass(frozen=True)
 class CollectConfig:
+    """What ``dynamoma collect`` records: settings, episodes per split and setting, seeds,
+    episode length (control steps), frame spacing, the future horizon (``horizon`` steps of
+    ``dt`` s), the history grid (``history_len`` x ``history_dt`` s) and behaviour noise."""
+
     settings: tuple[str, ...] = ALL_SETTINGS
     episodes: dict = field(default_factory=lambda: {"train": 30, "val": 6, "test": 12})  # per setting
     seed_base: dict = field(default_factory=lambda: {"train": 100000, "val": 200000, "test": 300000})
@@ -119,6 +123,7 @@ _ARRAYS = ("times", "grasps", "object_poses", "camera_poses", "candidates", "can
 
 
 def save_split(path: Path, arrays: dict, meta: dict) -> Path:
+    """Write one split (arrays + JSON ``meta`` + ``format_version``) atomically as ``.npz``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")

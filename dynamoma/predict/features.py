@@ -71,6 +71,9 @@ class Frame:
 
 @dataclass
 class Features:
+    """Model inputs of one frame in the robot-centric ``frame``: camera and object histories
+    (H rows, with a validity mask) and the candidate set (M rows, with a mask)."""
+
     camera: np.ndarray  # H x CAM_DIM
     obj: np.ndarray  # H x OBJ_DIM
     history_mask: np.ndarray  # H, True = valid

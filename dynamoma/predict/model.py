@@ -37,6 +37,8 @@ __all__ = ["ModelConfig", "TrajectoryDenoiser"]
 
 @dataclass(frozen=True)
 class ModelConfig:
+    """Network size: K modes, horizon T, history length H, at most M candidates, width."""
+
     num_modes: int = 20  # K
     horizon: int = 8  # T
     history_len: int = 12  # H
@@ -84,6 +86,10 @@ class _DecoderLayer(nn.Module):
 
 
 class TrajectoryDenoiser(nn.Module):
+    """Encoders of the camera-pose history, object-pose history and candidate set; K noisy
+    trajectory tokens cross-attend to them with FiLM timestep conditioning; heads give K
+    trajectories (residuals on the noisy input) and K confidence logits."""
+
     def __init__(self, cfg: ModelConfig = ModelConfig()) -> None:
         super().__init__()
         self.cfg = cfg

@@ -17,6 +17,8 @@ __all__ = ["RangeNormalizer"]
 
 @dataclass
 class RangeNormalizer:
+    """Affine map ``(x - offset) / scale`` of trajectory elements to about [-1, 1]."""
+
     offset: np.ndarray
     scale: np.ndarray
 

@@ -37,6 +37,9 @@ __all__ = ["TrainConfig", "prepare", "train", "build_core"]
 
 @dataclass
 class TrainConfig:
+    """``dynamoma train-predictor`` settings (data folder, output checkpoint, method, seed,
+    model size, optimiser, epochs / time budget, early stopping); a TOML file may set any."""
+
     data: str = "out/predictor_data"
     out: str = "models/predictor/predictor.pt"
     method: str = "truncated"

@@ -235,6 +235,12 @@ class DommEnv(gym.Env):
         return obs, self._info()
 
     def step(self, action: Action | Mapping[str, Any]):
+        """One control step: the controller tracks ``action``'s targets for ``control_dt``.
+
+        Returns ``(obs, 0.0, terminated, truncated, info)``; ``terminated`` when the grasp
+        was triggered, ``truncated`` at the step limit; ``info["result"]`` then holds the
+        :class:`EpisodeResult`. Reward is 0: the metrics are the result.
+        """
         if self.world is None:
             raise RuntimeError("call reset() before step()")
         if self.result is not None:
