@@ -15,11 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from dynamoma.kinematics.rotations import (
-    FLIP_Z,
+    align_grasp_flip,
     grasp_rotation_distance,
     matrix_to_r6,
     r6_to_matrix,
-    rotation_distance,
 )
 
 __all__ = ["AnticipationConfig", "trust_alpha", "future_weights", "anticipation_target", "future_reward"]
@@ -71,11 +70,8 @@ def future_weights(alpha: float, horizon: int) -> np.ndarray:
 
 def _align_to(reference_R: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Replace each pose's rotation by the closer of itself and its flip about +z."""
-    R = r6_to_matrix(g[..., 3:])
-    flipped = R @ FLIP_Z
-    use_flip = rotation_distance(reference_R, flipped) < rotation_distance(reference_R, R)
     out = g.copy()
-    out[..., 3:] = np.where(use_flip[..., None], matrix_to_r6(flipped), matrix_to_r6(R))
+    out[..., 3:] = matrix_to_r6(align_grasp_flip(r6_to_matrix(g[..., 3:]), reference_R))
     return out
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, r6_to_matrix, rotation_distance, so3_exp, so3_log
+from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix, so3_exp, so3_log
 
 __all__ = ["TargetSmoother"]
 
@@ -90,8 +90,8 @@ class TargetSmoother:
             return self.pose.copy(), self.twist.copy()
         Rf = self.pose[:3, :3]
         Rt = T[:3, :3]
-        if self.symmetric and rotation_distance(Rf, Rt @ FLIP_Z) < rotation_distance(Rf, Rt):
-            Rt = Rt @ FLIP_Z
+        if self.symmetric:
+            Rt = align_grasp_flip(Rt, Rf)
         inp = self._inp
         # Angular states in R_f's body axes.
         v_body = np.concatenate([self.twist[:3], Rf.T @ self.twist[3:]])

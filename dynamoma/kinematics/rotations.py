@@ -30,6 +30,7 @@ __all__ = [
     "matrix_to_quat",
     "rotation_distance",
     "grasp_rotation_distance",
+    "align_grasp_flip",
     "pose9_to_matrix",
     "matrix_to_pose9",
     "make_transform",
@@ -221,6 +222,19 @@ def grasp_rotation_distance(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     c = np.sum(Ra * Rb, axis=-2)
     tr = np.maximum(c.sum(-1), c[..., 2] - c[..., 0] - c[..., 1])
     return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+
+
+def align_grasp_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """Of ``R`` and ``R @ FLIP_Z`` (the same parallel-jaw grasp), the one closer to ``R_ref``.
+
+    Batches broadcast; ties keep ``R``.
+    """
+    R = _as_float(R, "R", (3, 3))
+    R_ref = _as_float(R_ref, "R_ref", (3, 3))
+    # trace(R_ref^T R) vs trace(R_ref^T R Rz(pi)): the flip negates the first two columns.
+    c = np.sum(R * R_ref, axis=-2)
+    flip = c[..., 2] - c[..., 0] - c[..., 1] > c.sum(-1)
+    return np.where(flip[..., None, None], R @ FLIP_Z, R)
 
 
 def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:

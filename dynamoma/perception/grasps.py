@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_pose9, pose9_to_matrix
+from dynamoma.kinematics.rotations import FLIP_Z, align_grasp_flip, matrix_to_pose9, pose9_to_matrix
 
 __all__ = ["GraspSet", "canonical_grasp_rotation", "align_grasp_rotation"]
 
@@ -31,14 +31,8 @@ def canonical_grasp_rotation(R: np.ndarray) -> np.ndarray:
     return np.where(flip[..., None, None], R @ FLIP_Z, R)
 
 
-def align_grasp_rotation(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
-    """Of ``R`` and ``R @ FLIP_Z``, the one closer to ``R_ref`` (broadcasting batch)."""
-    R = np.asarray(R, dtype=float)
-    R_ref = np.asarray(R_ref, dtype=float)
-    # trace(R_ref^T R) vs trace(R_ref^T R F): F negates the first two columns.
-    d = np.sum(R * R_ref, axis=-2)  # column dot products (..., 3)
-    tr, tr_flip = d.sum(-1), d[..., 2] - d[..., 0] - d[..., 1]
-    return np.where((tr_flip > tr)[..., None, None], R @ FLIP_Z, R)
+#: Of ``R`` and ``R @ FLIP_Z``, the one closer to a reference (see ``rotations``).
+align_grasp_rotation = align_grasp_flip
 
 
 @dataclass

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, r6_to_matrix, rotation_distance, so3_exp, so3_log
+from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix, so3_exp, so3_log
 from dynamoma.predict.interface import History, Prediction
 
 __all__ = ["LinearExtrapolation", "KalmanFilterPredictor", "rollout_constant_velocity"]
@@ -31,10 +31,7 @@ def _check(history: History) -> None:
 
 def _aligned_rotations(grasps: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Rotations of the grasps, each flipped about +z if that is closer to ``reference``."""
-    R = r6_to_matrix(grasps[:, 3:])
-    flipped = R @ FLIP_Z
-    use = rotation_distance(reference, flipped) < rotation_distance(reference, R)
-    return np.where(use[:, None, None], flipped, R)
+    return align_grasp_flip(r6_to_matrix(grasps[:, 3:]), reference)
 
 
 def rollout_constant_velocity(

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, pose9_to_matrix, r6_to_matrix, rotation_distance
+from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, pose9_to_matrix, r6_to_matrix
 from dynamoma.predict.interface import History
 
 __all__ = ["FeatureConfig", "Frame", "Features", "encode_history", "world_to_frame", "frame_to_world", "stack_features"]
@@ -94,9 +94,7 @@ def _heading_frame(T_cam: np.ndarray) -> np.ndarray:
 
 def _align_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     """Each of R (N,3,3) or its 180-deg flip about its approach axis, whichever is closer to R_ref."""
-    flipped = R @ FLIP_Z
-    use = rotation_distance(R_ref, flipped) < rotation_distance(R_ref, R)
-    return np.where(use[:, None, None], flipped, R)
+    return align_grasp_flip(R, R_ref)
 
 
 def _as_transforms(poses: np.ndarray) -> np.ndarray:

@@ -113,3 +113,13 @@ def test_pose9_round_trip_and_grasp_distance(rotations):
     assert np.allclose(dp, 0.05) and np.allclose(dr, 0.0, atol=1e-7)
     with pytest.raises(ValueError, match="9-D pose"):
         rot.pose9_to_matrix(np.zeros(7))
+
+
+def test_align_grasp_flip_picks_the_closer_equivalent_rotation(rotations):
+    ref = rotations[0]
+    aligned = rot.align_grasp_flip(rotations, ref)
+    # Each result is the input or its flip, and never farther from the reference than either.
+    for R, A in zip(rotations, aligned):
+        assert np.allclose(A, R) or np.allclose(A, R @ rot.FLIP_Z)
+        assert rot.rotation_distance(ref, A) == pytest.approx(float(rot.grasp_rotation_distance(ref, R)), abs=1e-9)
+    assert np.allclose(rot.align_grasp_flip(ref @ rot.FLIP_Z, ref), ref)
