@@ -162,6 +162,7 @@ def _collect(args: argparse.Namespace) -> int:
     cfg = CollectConfig(
         settings=settings, episodes={"train": args.train, "val": args.val, "test": args.test},
         episode_steps=args.episode_steps, frame_every=args.frame_every, seed=args.seed,
+        history_len=args.history_len, history_dt=args.history_dt,
         train_objects=tuple(args.train_objects.split(",")) if args.train_objects else "train",
         test_objects=tuple(args.test_objects.split(",")) if args.test_objects else "test",
     )
@@ -241,6 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--test", type=int, default=12, help="test episodes per setting (held-out test objects)")
     s.add_argument("--episode-steps", type=int, default=300)
     s.add_argument("--frame-every", type=int, default=5, help="keep every n-th control step as a frame")
+    s.add_argument("--history-len", type=int, default=40, help="history grid points per frame")
+    s.add_argument("--history-dt", type=float, default=0.02, help="s between history grid points")
     s.add_argument("--train-objects", help="comma-separated training objects (default: all of the train split)")
     s.add_argument("--test-objects", help="comma-separated test objects (default: all of the test split)")
     s.add_argument("--seed", type=int, default=0)

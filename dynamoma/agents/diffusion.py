@@ -31,12 +31,13 @@ __all__ = ["DynamomaAgent"]
 class DynamomaAgent(GraspAgent):
     """``checkpoint``: a predictor checkpoint (default: the committed one, or
     ``$DYNAMOMA_PREDICTOR``); ``seed``: the predictor's noise seed; ``buffer`` control
-    steps of observations are kept for the predictor's history."""
+    steps of observations are kept for the predictor's history (default: enough to span
+    the predictor's history grid at a 50 Hz control rate)."""
 
     name = "dynamoma"
 
-    def __init__(self, checkpoint: str | Path | None = None, seed: int = 0, buffer: int = 40, predictor=None,
-                 **kwargs) -> None:
+    def __init__(self, checkpoint: str | Path | None = None, seed: int = 0, buffer: int | None = None,
+                 predictor=None, **kwargs) -> None:
         super().__init__(**kwargs)
         if predictor is None:
             from dynamoma.predict.diffusion import load_predictor
@@ -44,6 +45,9 @@ class DynamomaAgent(GraspAgent):
             predictor = load_predictor(checkpoint, seed=seed)
         self.predictor = predictor
         self.horizon, self.dt = predictor.horizon, predictor.dt
+        if buffer is None:
+            f = getattr(predictor, "features", None)
+            buffer = 40 if f is None else int(np.ceil(f.history_len * f.history_dt / 0.02 - 1e-9)) + 1
         self._obs_buffer: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=buffer)
         self._candidates: np.ndarray | None = None
         self.last_prediction: Prediction | None = None

@@ -1,7 +1,11 @@
-"""Model-based grasp-trajectory predictors: linear extrapolation and a Kalman filter.
+"""Model-based grasp-trajectory predictors: linear extrapolation, a Kalman filter and the
+object-twist extrapolation.
 
-Both work on the history of the fused grasp ``g_cur`` in the world frame and predict its
-next ``horizon`` poses at ``dt`` spacing under constant linear and angular velocity.
+The first two work on the history of the fused grasp ``g_cur`` in the world frame and
+predict its next ``horizon`` poses at ``dt`` spacing under constant linear and angular
+velocity (the paper's baselines). :class:`ObjectTwistExtrapolation` instead fits the
+object's constant twist to the observed *object* poses and carries ``g_cur`` rigidly
+along it; it is the learned predictor's motion prior (``FeatureConfig.prior``) on its own.
 Rotations are handled on SO(3) (log/exp maps), never componentwise, and every observed
 rotation is first replaced by whichever of itself and its 180-degree flip about the
 approach axis is closer to the current estimate (a parallel-jaw grasp's symmetry).
@@ -17,9 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix, so3_exp, so3_log
-from dynamoma.predict.interface import History, Prediction
+from dynamoma.predict.interface import History, Prediction, as_transforms
 
-__all__ = ["LinearExtrapolation", "KalmanFilterPredictor", "rollout_constant_velocity"]
+__all__ = ["LinearExtrapolation", "KalmanFilterPredictor", "ObjectTwistExtrapolation", "fit_object_twist",
+           "rollout_constant_velocity"]
 
 
 def _check(history: History) -> None:
@@ -123,3 +128,56 @@ class KalmanFilterPredictor:
         dtheta, w = self._filter(t, rel, self.ang_accel_noise, self.rot_meas_noise)
         R = so3_exp(dtheta) @ R_last
         return _single(rollout_constant_velocity(p, v, R, w, self.horizon, self.dt))
+
+
+def fit_object_twist(trel: np.ndarray, objects: np.ndarray, window: float):
+    """Constant twist of an object from its observed poses over the last ``window`` s.
+
+    ``trel`` (N,): sample times relative to now (s, <= 0, increasing); ``objects`` (N, 4, 4)
+    world poses. Returns ``(c0, v, w)``: the fitted centre position now (m, world), the
+    linear velocity (m/s; least-squares line with free intercept, so the newest sample's
+    noise does not set it) and the angular velocity (rad/s, world; least-squares slope
+    through the newest rotation of the rotation vectors relative to it), or ``None`` with
+    fewer than two samples in the window.
+    """
+    keep = trel >= -window - 1e-9
+    tc, To = trel[keep], objects[keep]
+    if len(tc) < 2 or np.ptp(tc) <= 0:
+        return None
+    A = np.stack([np.ones_like(tc), tc], axis=1)
+    (c0, v), *_ = np.linalg.lstsq(A, To[:, :3, 3], rcond=None)
+    R_last = To[-1, :3, :3]
+    rel = so3_log(To[:, :3, :3] @ R_last.T)
+    tr = tc - tc[-1]
+    w = tr @ rel / float(tr @ tr)
+    return c0, v, w
+
+
+@dataclass
+class ObjectTwistExtrapolation:
+    """The newest ``g_cur`` carried rigidly along the object's constant twist, fitted to the
+    observed object poses of the last ``window`` s (:func:`fit_object_twist`). Needs
+    ``History.object_poses``; with one sample in the window it predicts a constant
+    trajectory."""
+
+    horizon: int = 8
+    dt: float = 0.1
+    window: float = 0.4
+
+    def predict(self, history: History) -> Prediction:
+        _check(history)
+        if history.object_poses is None:
+            raise ValueError("ObjectTwistExtrapolation needs object_poses in the History")
+        objs = as_transforms(history.object_poses)
+        if len(objs) != len(history.times) or not np.all(np.isfinite(objs)):
+            raise ValueError("object_poses must be finite, one per history time")
+        g = history.grasps[-1]
+        fit = fit_object_twist(history.times - history.times[-1], objs, self.window)
+        R_now = r6_to_matrix(g[3:])
+        if fit is None:
+            return _single(rollout_constant_velocity(g[:3], np.zeros(3), R_now, np.zeros(3), self.horizon, self.dt))
+        c0, v, w = fit
+        tau = self.dt * np.arange(1, self.horizon + 1)
+        rots = so3_exp(w[None, :] * tau[:, None])
+        pos = g[:3] + v * tau[:, None] + (rots - np.eye(3)) @ (g[:3] - c0)
+        return _single(np.concatenate([pos, matrix_to_r6(rots @ R_now)], axis=1))

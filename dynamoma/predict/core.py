@@ -31,9 +31,10 @@ from dynamoma.predict.model import TrajectoryDenoiser
 from dynamoma.predict.normalize import RangeNormalizer
 from dynamoma.predict.schedule import NoiseSchedule
 
-__all__ = ["DiffusionConfig", "PredictorCore", "METHODS"]
+__all__ = ["DiffusionConfig", "PredictorCore", "METHODS", "CONTEXT_KEYS"]
 
 METHODS = ("truncated", "vanilla", "regression")
+CONTEXT_KEYS = ("camera", "obj", "history_mask", "candidates", "candidates_mask")  # encode_context's order
 
 
 @dataclass(frozen=True)
@@ -168,15 +169,18 @@ class PredictorCore:
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
-    def sample(self, context: dict, generator: torch.Generator | None = None, denoise=None):
+    def sample(self, context: dict, generator: torch.Generator | None = None, denoise=None, encode=None):
         """Normalised trajectories (B, K, T, 9) and logits (B, K) for a batch of contexts.
 
-        ``denoise``: an optional stand-in for ``model(noisy, t, (tokens, pad))`` (e.g. a
-        TorchScript trace of it)."""
+        ``denoise`` / ``encode``: optional stand-ins for ``model(noisy, t, (tokens, pad))``
+        and ``model.encode_context(**context)`` (e.g. TorchScript traces of them)."""
         model = self.model
         B = next(iter(context.values())).shape[0]
         K, T = model.cfg.num_modes, model.cfg.horizon
-        ctx = model.encode_context(**context)  # once for all denoising steps
+        if encode is None:
+            ctx = model.encode_context(**context)  # once for all denoising steps
+        else:
+            ctx = encode(*(context[k] for k in CONTEXT_KEYS))
         model = denoise or model
         m = self.cfg.method
         if m == "regression":

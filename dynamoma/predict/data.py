@@ -65,8 +65,8 @@ class CollectConfig:
     frame_every: int = 5
     horizon: int = 8
     dt: float = 0.1
-    history_len: int = 12
-    history_dt: float = 0.04
+    history_len: int = 40
+    history_dt: float = 0.02
     max_candidates: int = 16
     noise_pos: float = 0.03
     noise_rot_deg: float = 3.0

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from dynamoma.predict.checkpoint import load_checkpoint
-from dynamoma.predict.core import PredictorCore
+from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
 
@@ -58,7 +58,7 @@ class LearnedPredictor:
             raise ValueError(f"{type(self).__name__} needs a {self.method!r} checkpoint, got {core.method!r}")
         self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
         self.num_threads, self.jit = num_threads, jit
-        self._traced = None  # TorchScript trace of the denoiser for batch 1 (half the CPU time)
+        self._traced = None  # TorchScript traces (encoder, denoiser) for batch 1 (half the CPU time)
         core.model.eval()
 
     @property
@@ -93,8 +93,8 @@ class LearnedPredictor:
             torch.set_num_threads(self.num_threads)
         try:
             with torch.inference_mode():
-                denoise = self._trace(ctx) if len(feats) == 1 and self.jit else None
-                traj, logits = self.core.sample(ctx, generator=gen, denoise=denoise)
+                encode, denoise = self._trace(ctx) if len(feats) == 1 and self.jit else (None, None)
+                traj, logits = self.core.sample(ctx, generator=gen, denoise=denoise, encode=encode)
         finally:
             if self.num_threads:
                 torch.set_num_threads(old)
@@ -109,21 +109,37 @@ class LearnedPredictor:
 
 
     def _trace(self, ctx):
+        """(encoder, denoiser) TorchScript traces, built on the first batch-1 call; (None,
+        None) if tracing fails (the eager modules are used then)."""
         if self._traced is None:
             import warnings
 
             m = self.core.model
             K, T = m.cfg.num_modes, m.cfg.horizon
+            args = tuple(ctx[k] for k in CONTEXT_KEYS)
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    self._traced = torch.jit.trace(
+                    encode = torch.jit.trace(_ContextEncoder(m), args, check_trace=False)
+                    denoise = torch.jit.trace(
                         m, (torch.zeros(1, K, T, 9), torch.zeros(1, dtype=torch.long), m.encode_context(**ctx)),
                         check_trace=False,
                     )
+                self._traced = (encode, denoise)
             except Exception:  # pragma: no cover - tracing is an optimisation only
-                self._traced = False
-        return self._traced or None
+                self._traced = (None, None)
+        return self._traced
+
+
+class _ContextEncoder(torch.nn.Module):
+    """``model.encode_context`` with positional arguments (in :data:`CONTEXT_KEYS` order), to trace."""
+
+    def __init__(self, model) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, camera, obj, history_mask, candidates, candidates_mask):
+        return self.model.encode_context(camera, obj, history_mask, candidates, candidates_mask)
 
 
 class DiffusionPredictor(LearnedPredictor):

@@ -1,8 +1,9 @@
 """Offline evaluation of grasp-trajectory predictors (``dynamoma eval-predictor``).
 
 On a data split (default: the held-out test split) and for every predictor (linear
-extrapolation, Kalman filter, and each learned checkpoint given), per setting and over
-all frames:
+extrapolation and the Kalman filter on ``g_cur``, the object-twist extrapolation, i.e. the
+learned predictor's motion prior alone, and each learned checkpoint given), per setting
+and over all frames:
 
 * ``ade_cm`` / ``fde_cm``: mean / final position error of the selected mode (cm);
 * ``rot_ade_deg`` / ``rot_fde_deg``: the same for rotation, with the 180-degree symmetric
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamoma.kinematics.rotations import grasp_rotation_distance, r6_to_matrix
-from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation
+from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, ObjectTwistExtrapolation
 from dynamoma.predict.data import SequenceData, load_split
 
 __all__ = ["MISS_THRESHOLD_M", "evaluate_predictions", "run_predictor", "main"]
@@ -144,10 +145,16 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
         d = d.subset(np.sort(np.random.default_rng(0).choice(len(d), max_frames, replace=False)))
     cfg = d.meta["config"]
     T, dt = cfg["horizon"], cfg["dt"]
-    preds = {"lin": LinearExtrapolation(horizon=T, dt=dt), "kf": KalmanFilterPredictor(horizon=T, dt=dt)}
+    # Baseline settings chosen by position ADE on the val split (docs/predict.md): a 20-sample
+    # (0.38 s) window for lin (10: 5.64, 20: 5.10, 40: 5.69 cm) and an acceleration noise of
+    # 0.25 m/s^2 for kf (0.1: 5.34, 0.25: 4.85, 0.5: 5.09 cm, with 0.01 m measurement noise).
+    preds = {"lin": LinearExtrapolation(horizon=T, dt=dt, window=20),
+             "kf": KalmanFilterPredictor(horizon=T, dt=dt, accel_noise=0.25)}
     paths = [Path(p) for p in checkpoints] if checkpoints else _default_checkpoints()
-    for p in paths:
-        lp = load_predictor(p)
+    learned = [load_predictor(p) for p in paths]
+    windows = [lp.features.prior_window for lp in learned if lp.features.prior == "object_cv"]
+    preds["twist"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=windows[0] if windows else 0.4)
+    for p, lp in zip(paths, learned):
         if lp.horizon != T or abs(lp.dt - dt) > 1e-9:
             raise ValueError(f"{p}: predicts {lp.horizon} x {lp.dt} s, the data has {T} x {dt} s")
         name = NAMES.get(lp.core.method, lp.core.method)
@@ -216,7 +223,7 @@ def plot_examples(d: SequenceData, outputs: dict, path: str, n: int = 4) -> None
             picks.append(idx[len(idx) // 2])
     picks = picks[:n] if len(picks) >= n else picks
     fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 4), squeeze=False)
-    colors = {"lin": "tab:orange", "kf": "tab:green", "vanilla": "tab:purple", "regressor": "tab:brown"}
+    colors = {"lin": "tab:orange", "kf": "tab:green", "twist": "tab:red", "vanilla": "tab:purple", "regressor": "tab:brown"}
     for ax, i in zip(axes[0], picks):
         g = d.grasps[i]
         ok = np.all(np.isfinite(g), 1)

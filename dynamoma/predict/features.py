@@ -10,10 +10,19 @@ predicted trajectories back to the world frame.
   about ``-x`` and the frame follows the robot, not the world.
 
 **Trajectory representation** (targets, anchors and predictions), ``T x 9`` per mode:
-step ``j`` (= ``j * dt`` s after t) is ``[d, r6(D)]`` with ``d = R_F^T (p_j - p_now)`` (m)
-and ``D = R_F^T (R_j R_now^T) R_F``, the grasp's rotation *since now*, expressed in F. Back
-to the world: ``p_j = p_now + R_F d``, ``R_j = R_F D R_F^T R_now`` (D through
+step ``j`` (= ``j * dt`` s after t) is ``[d, r6(D)]`` with ``d = R_F^T (p_j - p_now) - b_j``
+(m) and ``D = R_F^T (R_j R_now^T) R_F``, the grasp's rotation *since now*, expressed in F.
+Back to the world: ``p_j = p_now + R_F (d + b_j)``, ``R_j = R_F D R_F^T R_now`` (D through
 Gram-Schmidt, so always a rotation).
+
+``b_j`` (T x 3, in F) is the **motion prior** (``FeatureConfig.prior``): zero for
+``"none"``; for ``"object_cv"``, the displacement of the grasp under the object's
+constant twist estimated from the observed object poses of the last ``prior_window`` s
+(least-squares line with free intercept on the centre positions; least-squares slope of
+the rotation vectors relative to the newest rotation): ``b_j = R_F^T (v tau + (exp(w tau)
+- I) r)`` with ``tau = j dt`` and ``r`` the grasp position relative to the fitted object
+centre. The network then predicts what the constant-twist model misses (curvature,
+deceleration, sway); anchors are clustered in the same residual space.
 
 **Context tokens** (all in F, time in s relative to t; the history is resampled on the
 grid ``t - i * history_dt``, ``i = 0 .. H-1``, taking the nearest sample within
@@ -39,12 +48,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, pose9_to_matrix, r6_to_matrix
-from dynamoma.predict.interface import History
+from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix, so3_exp
+from dynamoma.predict.baselines import fit_object_twist
+from dynamoma.predict.interface import History, as_transforms
 
 __all__ = ["FeatureConfig", "Frame", "Features", "encode_history", "world_to_frame", "frame_to_world", "stack_features"]
 
 CAM_DIM, OBJ_DIM, CAND_DIM = 10, 25, 10
+PRIORS = ("none", "object_cv")
 
 
 @dataclass(frozen=True)
@@ -57,16 +68,26 @@ class FeatureConfig:
     history_len: int = 12
     history_dt: float = 0.04
     max_candidates: int = 16
+    prior: str = "none"  # "none" | "object_cv" (module docstring)
+    prior_window: float = 0.4  # s of object-pose history the prior is fitted on
+
+    def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {self.prior!r}")
+        if not self.prior_window > 0:
+            raise ValueError("prior_window must be positive (s)")
 
 
 @dataclass
 class Frame:
     """The reference frame F of one prediction (world): ``origin`` (3), ``R`` (3x3, F
-    axes as columns) and the newest grasp rotation ``R_now`` (3x3)."""
+    axes as columns), the newest grasp rotation ``R_now`` (3x3) and the motion prior
+    ``prior`` (T x 3 in F, m; ``None`` = zero)."""
 
     origin: np.ndarray
     R: np.ndarray
     R_now: np.ndarray
+    prior: np.ndarray | None = None
 
 
 @dataclass
@@ -97,18 +118,17 @@ def _align_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     return align_grasp_flip(R, R_ref)
 
 
-def _as_transforms(poses: np.ndarray) -> np.ndarray:
-    """(H,4,4) or (H,9) -> (H,4,4); rows with NaN stay NaN."""
-    poses = np.asarray(poses, dtype=float)
-    if poses.ndim == 3 and poses.shape[1:] == (4, 4):
-        return poses
-    if poses.ndim == 2 and poses.shape[1] == 9:
-        out = np.full((len(poses), 4, 4), np.nan)
-        ok = np.all(np.isfinite(poses), axis=1)
-        if ok.any():
-            out[ok] = pose9_to_matrix(poses[ok])
-        return out
-    raise ValueError(f"poses must be (H, 4, 4) or (H, 9), got {poses.shape}")
+def object_cv_prior(trel: np.ndarray, objects: np.ndarray, grasp_pos: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
+    """World displacements (T x 3, m) of a point at ``grasp_pos`` moving rigidly with the
+    object under its constant twist fitted to the last ``cfg.prior_window`` s of
+    ``objects`` (N x 4 x 4 observed poses at times ``trel`` <= 0 s, newest last; see
+    :func:`~dynamoma.predict.baselines.fit_object_twist`). Too few samples give zero."""
+    fit = fit_object_twist(trel, objects, cfg.prior_window)
+    if fit is None:
+        return np.zeros((cfg.horizon, 3))
+    c0, v, w = fit
+    tau = cfg.dt * np.arange(1, cfg.horizon + 1)[:, None]
+    return v * tau + (so3_exp(w[None, :] * tau) - np.eye(3)) @ (grasp_pos - c0)
 
 
 def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Features:
@@ -118,8 +138,8 @@ def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Fe
         raise ValueError("cannot predict from an empty history")
     if history.camera_poses is None or history.object_poses is None:
         raise ValueError("the learned predictors need camera_poses and object_poses in the History")
-    cams = _as_transforms(history.camera_poses)
-    objs = _as_transforms(history.object_poses)
+    cams = as_transforms(history.camera_poses)
+    objs = as_transforms(history.object_poses)
     if len(cams) != n or len(objs) != n:
         raise ValueError("camera_poses and object_poses must have one entry per history time")
     g_now, T_cam_now = history.grasps[-1], cams[-1]
@@ -167,6 +187,8 @@ def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Fe
     obj[:, 19:25] = matrix_to_r6(Rt @ Rg)
     cam[~mask] = 0.0
     obj[~mask] = 0.0
+    if cfg.prior == "object_cv":
+        frame.prior = object_cv_prior(trel[mask], To[mask], origin, cfg) @ R_F
 
     M = cfg.max_candidates
     cand = np.zeros((M, CAND_DIM))
@@ -197,9 +219,18 @@ def world_to_frame(traj_world: np.ndarray, frame: Frame) -> np.ndarray:
     shp = traj_world.shape
     flat = traj_world.reshape(-1, 9)
     R = _align_flip(r6_to_matrix(flat[:, 3:]), frame.R_now)
-    d = (flat[:, :3] - frame.origin) @ frame.R
+    d = (flat[:, :3] - frame.origin) @ frame.R - _prior_rows(frame, shp)
     D = frame.R.T @ R @ frame.R_now.T @ frame.R
     return np.concatenate([d, matrix_to_r6(D)], axis=1).reshape(shp)
+
+
+def _prior_rows(frame: Frame, shape: tuple[int, ...]) -> np.ndarray | float:
+    """The prior broadcast to the flattened rows of a (..., T, 9) array."""
+    if frame.prior is None:
+        return 0.0
+    if len(shape) < 2 or shape[-2] != len(frame.prior):
+        raise ValueError(f"trajectories must be (..., {len(frame.prior)}, 9) when the frame has a motion prior")
+    return np.broadcast_to(frame.prior, shape[:-1] + (3,)).reshape(-1, 3)
 
 
 def frame_to_world(traj_frame: np.ndarray, frame: Frame) -> np.ndarray:
@@ -207,7 +238,7 @@ def frame_to_world(traj_frame: np.ndarray, frame: Frame) -> np.ndarray:
     traj_frame = np.asarray(traj_frame, dtype=float)
     shp = traj_frame.shape
     flat = traj_frame.reshape(-1, 9)
-    p = frame.origin + flat[:, :3] @ frame.R.T
+    p = frame.origin + (flat[:, :3] + _prior_rows(frame, shp)) @ frame.R.T
     R = frame.R @ r6_to_matrix(flat[:, 3:]) @ frame.R.T @ frame.R_now
     return np.concatenate([p, matrix_to_r6(R)], axis=1).reshape(shp)
 

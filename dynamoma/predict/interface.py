@@ -13,7 +13,9 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["History", "Prediction", "Predictor"]
+from dynamoma.kinematics.rotations import pose9_to_matrix
+
+__all__ = ["History", "Prediction", "Predictor", "as_transforms"]
 
 
 @dataclass
@@ -21,8 +23,9 @@ class History:
     """Observations up to now, oldest first (H entries each, world frame).
 
     ``times``: seconds; ``grasps``: the fused current grasp ``g_cur`` (H x 9) at each time;
-    ``object_poses`` / ``camera_poses``: H x 4 x 4 observed poses, optional for the
-    model-based baselines; ``candidates``: the raw grasp candidates of the last frame
+    ``object_poses`` / ``camera_poses``: observed poses, H x 4 x 4 or 9-D H x 9 (see
+    :func:`as_transforms`), needed by the learned predictors and the object-twist
+    extrapolation; ``candidates``: the raw grasp candidates of the last frame
     (M x 10: 9-D pose + score), optional.
     """
 
@@ -65,3 +68,18 @@ class Predictor(Protocol):
 
     def predict(self, history: History) -> Prediction:  # pragma: no cover - protocol
         ...
+
+
+def as_transforms(poses) -> np.ndarray:
+    """History poses as (H, 4, 4) transforms, from (H, 4, 4) or 9-D (H, 9) rows; rows with
+    NaN stay NaN."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim == 3 and poses.shape[1:] == (4, 4):
+        return poses
+    if poses.ndim == 2 and poses.shape[1] == 9:
+        out = np.full((len(poses), 4, 4), np.nan)
+        ok = np.all(np.isfinite(poses), axis=1)
+        if ok.any():
+            out[ok] = pose9_to_matrix(poses[ok])
+        return out
+    raise ValueError(f"poses must be (H, 4, 4) or (H, 9), got {poses.shape}")

@@ -49,7 +49,7 @@ def test_agent_predicts_and_acts(checkpoint):
         assert np.all(np.isfinite(a["tcp_target"])) and a["tcp_target"].shape == (4, 4)
     p = agent.last_prediction
     assert p is not None and p.trajectories.shape == (4, 8, 9) and agent.fallbacks == 0
-    assert len(agent.history().times) == 29
+    assert len(agent.history().times) == 25  # the buffer spans the history grid (12 x 0.04 s at 50 Hz)
     # same episode again, same seed: the same targets
     agent2 = DynamomaAgent(checkpoint=checkpoint)
     agent2.reset()

@@ -62,3 +62,22 @@ def test_short_and_bad_histories():
             cls().predict(bad)
     with pytest.raises(ValueError, match="increasing"):
         History(times=[0.0, 0.0], grasps=np.zeros((2, 9)))
+
+
+def test_object_twist_extrapolation_carries_the_grasp_with_the_object():
+    from conftest import synthetic_sample
+
+    from dynamoma.predict.baselines import ObjectTwistExtrapolation
+
+    rng = np.random.default_rng(2)
+    h, target = synthetic_sample(rng)  # constant twist, grasp offset from the object centre
+    pred = ObjectTwistExtrapolation(horizon=8, dt=0.1, window=0.3).predict(h).best
+    np.testing.assert_allclose(pred[:, :3], target[:, :3], atol=1e-8)
+    assert max(rotation_distance(r6_to_matrix(a), r6_to_matrix(b)) for a, b in zip(pred[:, 3:], target[:, 3:])) < 1e-8
+    # the rotation carries the offset grasp on an arc, which a straight line through g_cur misses
+    lin = LinearExtrapolation(horizon=8, dt=0.1).predict(h).best
+    assert np.linalg.norm(lin[-1, :3] - target[-1, :3]) > 1e-4
+    with pytest.raises(ValueError, match="object_poses"):
+        ObjectTwistExtrapolation().predict(History(times=h.times, grasps=h.grasps))
+    one = History(times=h.times[-1:], grasps=h.grasps[-1:], object_poses=h.object_poses[-1:])
+    assert np.allclose(ObjectTwistExtrapolation(horizon=3).predict(one).best, h.grasps[-1])

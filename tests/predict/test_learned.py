@@ -168,6 +168,29 @@ def test_features_are_robot_centric_and_round_trip():
     np.testing.assert_allclose(world_to_frame(matrix_to_pose9(W @ pose9_to_matrix(target)), g.frame), rel, atol=1e-9)
 
 
+def test_object_cv_prior_is_exact_for_a_constant_twist():
+    rng = np.random.default_rng(5)
+    h, target = synthetic_sample(rng)  # the object moves with a constant twist
+    cfg = FeatureConfig(prior="object_cv", prior_window=0.3)
+    f = encode_history(h, cfg)
+    rel = world_to_frame(target, f.frame)
+    assert np.abs(f.frame.prior).max() > 0.01  # the object does move
+    np.testing.assert_allclose(rel[:, :3], 0.0, atol=1e-8)  # nothing left for the network
+    np.testing.assert_allclose(frame_to_world(rel, f.frame)[:, :3], target[:, :3], atol=1e-9)
+    # the same features as without the prior; only the target representation changes
+    plain = encode_history(h, FeatureConfig())
+    np.testing.assert_allclose(plain.obj, f.obj)
+    np.testing.assert_allclose(plain.camera, f.camera)
+    # a single history sample: no motion to fit, the prior is zero
+    one = History(times=h.times[-1:], grasps=h.grasps[-1:], object_poses=h.object_poses[-1:],
+                  camera_poses=h.camera_poses[-1:])
+    assert np.all(encode_history(one, cfg).frame.prior == 0.0)
+    with pytest.raises(ValueError, match="prior"):
+        FeatureConfig(prior="quadratic")
+    with pytest.raises(ValueError, match=r"\(\.\.\., 8, 9\)"):
+        world_to_frame(target[:5], f.frame)
+
+
 # ------------------------------------------------------------------ predictors
 @pytest.fixture(scope="module")
 def predictors():
@@ -195,6 +218,17 @@ def test_predictions_are_finite_rotations_and_seeded(predictors, method):
     if method != "regression":
         other = type(pred)(pred.core, pred.features, seed=1).predict(h)
         assert not np.allclose(other.trajectories, p.trajectories)
+
+
+@pytest.mark.parametrize("method", ["truncated", "regression"])
+def test_traced_single_call_matches_the_eager_batch(predictors, method):
+    pred, samples = predictors[method]
+    eager = type(pred)(pred.core, pred.features, seed=0, jit=False)
+    for h, _ in samples[:3]:
+        a, b = pred.predict(h), eager.predict(h)  # TorchScript encoder + denoiser vs eager modules
+        assert pred._traced[0] is not None and pred._traced[1] is not None
+        np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-5)
+        assert a.selected == b.selected
 
 
 def test_short_and_bad_histories(predictors):
