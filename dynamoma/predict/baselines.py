@@ -24,7 +24,7 @@ from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_
 from dynamoma.predict.interface import History, Prediction, as_transforms
 
 __all__ = ["LinearExtrapolation", "KalmanFilterPredictor", "ObjectTwistExtrapolation", "fit_object_twist",
-           "rollout_constant_velocity"]
+           "carry_along_twist", "rollout_constant_velocity"]
 
 
 def _check(history: History) -> None:
@@ -153,6 +153,16 @@ def fit_object_twist(trel: np.ndarray, objects: np.ndarray, window: float):
     return c0, v, w
 
 
+def carry_along_twist(fit, point: np.ndarray, horizon: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Displacements (horizon x 3, m) of a world ``point`` moving rigidly with an object of
+    constant twist ``fit = (c0, v, w)`` (:func:`fit_object_twist`) at ``j dt`` s, j = 1..horizon,
+    and the object's rotations over those times (horizon x 3 x 3, world)."""
+    c0, v, w = fit
+    tau = dt * np.arange(1, horizon + 1)[:, None]
+    rots = so3_exp(w[None, :] * tau)
+    return v * tau + (rots - np.eye(3)) @ (point - c0), rots
+
+
 @dataclass
 class ObjectTwistExtrapolation:
     """The newest ``g_cur`` carried rigidly along the object's constant twist, fitted to the
@@ -176,8 +186,5 @@ class ObjectTwistExtrapolation:
         R_now = r6_to_matrix(g[3:])
         if fit is None:
             return _single(rollout_constant_velocity(g[:3], np.zeros(3), R_now, np.zeros(3), self.horizon, self.dt))
-        c0, v, w = fit
-        tau = self.dt * np.arange(1, self.horizon + 1)
-        rots = so3_exp(w[None, :] * tau[:, None])
-        pos = g[:3] + v * tau[:, None] + (rots - np.eye(3)) @ (g[:3] - c0)
-        return _single(np.concatenate([pos, matrix_to_r6(rots @ R_now)], axis=1))
+        disp, rots = carry_along_twist(fit, g[:3], self.horizon, self.dt)
+        return _single(np.concatenate([g[:3] + disp, matrix_to_r6(rots @ R_now)], axis=1))

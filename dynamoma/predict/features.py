@@ -48,8 +48,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix, so3_exp
-from dynamoma.predict.baselines import fit_object_twist
+from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix
+from dynamoma.predict.baselines import carry_along_twist, fit_object_twist
 from dynamoma.predict.interface import History, as_transforms
 
 __all__ = ["FeatureConfig", "Frame", "Features", "encode_history", "world_to_frame", "frame_to_world", "stack_features"]
@@ -126,9 +126,7 @@ def object_cv_prior(trel: np.ndarray, objects: np.ndarray, grasp_pos: np.ndarray
     fit = fit_object_twist(trel, objects, cfg.prior_window)
     if fit is None:
         return np.zeros((cfg.horizon, 3))
-    c0, v, w = fit
-    tau = cfg.dt * np.arange(1, cfg.horizon + 1)[:, None]
-    return v * tau + (so3_exp(w[None, :] * tau) - np.eye(3)) @ (grasp_pos - c0)
+    return carry_along_twist(fit, grasp_pos, cfg.horizon, cfg.dt)[0]
 
 
 def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Features:
