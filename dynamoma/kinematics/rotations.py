@@ -131,7 +131,9 @@ def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9) -> np.ndarray:
     if np.any(nb < eps):
         raise ValueError("6-D rotation columns are parallel")
     y = b / nb
-    z = np.cross(x, y)
+    # x cross y, written out: np.cross costs more than the rest of this function on small batches
+    z = np.stack([x[..., 1] * y[..., 2] - x[..., 2] * y[..., 1], x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2],
+                  x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0]], axis=-1)
     return np.stack([x, y, z], axis=-1)
 
 
