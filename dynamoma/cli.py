@@ -135,24 +135,53 @@ def _build_grasps(args: argparse.Namespace) -> int:
 
 
 def _benchmark(args: argparse.Namespace) -> int:
-    from dynamoma.sim.runner import BENCHMARK_SETTINGS, run_benchmark
+    import time
+
+    from dynamoma.sim.runner import BENCHMARK_SETTINGS, BenchmarkInterrupted, run_benchmark
     from dynamoma.sim.scenarios import load_scenario
 
-    scenario = load_scenario(args.scenario) if args.scenario else None
-    settings = BENCHMARK_SETTINGS if args.setting == "all" else (args.setting,)
-    controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
-    from dynamoma.agents import AGENTS
-
-    unknown = [c for c in controllers if c not in AGENTS]
-    if unknown:
-        raise ValueError(f"unknown controller(s) {unknown}; known: {sorted(AGENTS)}")
+    if args.scenario and args.setting is not None:
+        raise ValueError("--scenario replaces the presets: do not give --setting with it")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
     if args.trials < 1:
-        raise ValueError("--trials must be at least 1")
-    run_benchmark(
-        settings, controllers, args.trials, seed_offset=args.seed_offset, workers=args.workers,
-        scenario=scenario, grasp_source=args.grasp_source, cache_dir=args.cache, json_path=args.json,
-    )
-    return 0
+        raise ValueError(f"--trials must be at least 1, got {args.trials}")
+    controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
+    if not controllers:
+        raise ValueError("--controller: give at least one controller name")
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    settings = None
+    if scenario is None:
+        names = [x.strip() for x in (args.setting or "all").split(",") if x.strip()]
+        settings = BENCHMARK_SETTINGS if names == ["all"] else names
+        if not settings:
+            raise ValueError("--setting: give at least one setting")
+    out = args.out
+    if out is None and args.json:
+        out = str(Path(args.json).with_suffix(".jsonl"))
+    if out is None:
+        if args.resume:
+            raise ValueError("--resume needs --out (the records file to continue)")
+        out = f"out/benchmark/domm_{args.grasp_source}_{time.strftime('%Y%m%d-%H%M%S')}.jsonl"
+        print(f"records: {out}")
+    try:
+        payload = run_benchmark(
+            settings, controllers, args.trials, seed_offset=args.seed_offset, workers=args.workers,
+            scenario=scenario, grasp_source=args.grasp_source, cache_dir=args.cache, out=out,
+            json_path=args.json, resume=args.resume, overwrite=args.overwrite,
+        )
+    except BenchmarkInterrupted:
+        print("dynamoma benchmark: interrupted; finished trials are kept (continue with --resume)", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("dynamoma benchmark: interrupted before any trial ran", file=sys.stderr)
+        return 130
+    except RuntimeError as exc:
+        print(f"dynamoma benchmark: error: {exc}", file=sys.stderr)
+        return 1
+    for ctrl, err in payload["failed_controllers"].items():
+        print(f"dynamoma benchmark: error: every trial of {ctrl!r} crashed, e.g. {err}", file=sys.stderr)
+    return 1 if payload["failed_controllers"] else 0
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -209,17 +238,35 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", help="also write the figures to this JSON file")
     s.set_defaults(func=_bench_qp)
 
-    s = sub.add_parser("benchmark", help="run the DOMM benchmark (paper Table 1 layout)")
-    s.add_argument("--setting", default="all", choices=["frontal", "lateral", "chasing", "handover_easy", "handover_hard", "all"])
-    s.add_argument("--controller", default="reactive", help="one or more of reactive, lin, kf, oracle, dynamoma (comma-separated)")
-    s.add_argument("--trials", type=int, default=200)
-    s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets")
-    s.add_argument("--seed-offset", type=int, default=0)
-    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)))
+    s = sub.add_parser(
+        "benchmark", help="run the DOMM benchmark (paper Table 1 layout)",
+        description="Run the DOMM benchmark. Each finished trial is appended to the --out JSONL file; the "
+        "summary JSON and the printed table are derived from those records. Seeds: trial i of a setting "
+        "uses episode seed (scenario seed + i); --seed-offset K sets the scenario seed to K (the presets' "
+        "seed is 0, so trials use K, K+1, ...). Ctrl-C keeps finished trials, prints the partial table and "
+        "exits with 130; --resume continues.",
+    )
+    s.add_argument("--setting", default=None,
+                   help="comma-separated presets (frontal, lateral, chasing, handover_easy, handover_hard) or "
+                   "'all' = frontal,lateral,chasing, the paper's three (the default)")
+    s.add_argument("--controller", default="reactive",
+                   help="one or more of reactive, lin, kf, oracle, dynamoma (comma-separated)")
+    s.add_argument("--trials", type=int, default=200, help="trials per setting and controller")
+    s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets (not with --setting)")
+    s.add_argument("--seed-offset", type=int, default=None,
+                   help="first episode seed (default: the scenario's seed, 0 for the presets; a scenario "
+                   "file's non-zero seed and a different --seed-offset is an error)")
+    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
     s.add_argument("--grasp-source", default="camera", choices=["camera", "annotations"],
                    help="camera: render depth and run the detector; annotations: faster, no rendering")
     s.add_argument("--cache", help="grasp annotation cache folder")
-    s.add_argument("--json", help="write aggregate and per-trial records here")
+    s.add_argument("--out", help="JSONL file of trial records, one line per trial (default: --json with "
+                   "suffix .jsonl, else out/benchmark/domm_<source>_<time>.jsonl)")
+    s.add_argument("--json", help="summary JSON (default: --out with suffix .json)")
+    mode = s.add_mutually_exclusive_group()
+    mode.add_argument("--resume", action="store_true",
+                      help="continue --out: skip trials already recorded (same controller, setting, seed)")
+    mode.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     s.set_defaults(func=_benchmark)
 
     s = sub.add_parser("bench-env", help="environment steps per second with and without the camera")

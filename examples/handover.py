@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(result)
             print(
                 f"{mode:<14s} seed {seed}: {result['object']:<26s} grasp {'yes' if result['grasp'] else 'no ':3s} "
-                f"held {'yes' if result['physical'] else 'no ':3s} after {result['steps'] * 0.02:4.1f} s "
+                f"held {'yes' if result['hold'] else 'no ':3s} ({result['outcome']}), closed after {result['steps'] * 0.02:4.1f} s "
                 f"(tcp {100 * result['pos_error']:.1f} cm / {result['rot_error_deg']:.1f} deg from a grasp)"
             )
             if record:
@@ -128,11 +128,11 @@ def main(argv: list[str] | None = None) -> int:
         env.close()
         summary[mode] = {
             "grasp_success": float(np.mean([r["grasp"] for r in rows])),
-            "physical_success": float(np.mean([r["physical"] for r in rows])),
+            "hold_success": float(np.mean([r["hold"] for r in rows])),
             "episodes": rows,
         }
         print(f"{mode}: GraspSR {100 * summary[mode]['grasp_success']:.0f}%, "
-              f"held after 1 s {100 * summary[mode]['physical_success']:.0f}% over {args.seeds} seeds")
+              f"HoldSR {100 * summary[mode]['hold_success']:.0f}% over {args.seeds} seeds")
     if paths_by_mode:
         print(f"plot: {plot_paths(paths_by_mode, out / 'paths.png')}")
     (out / "summary.json").write_text(json.dumps({"controller": args.controller, **summary}, indent=1, default=float))

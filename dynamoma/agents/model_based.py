@@ -1,18 +1,28 @@
 """Controllers that need no learning: ``reactive``, ``lin``, ``kf`` and ``oracle``.
 
-Each maps a DOMM observation to the whole-body controller's targets (``act(obs) ->
-Action``) in the same way:
+Each maps a DOMM observation to the whole-body controller's targets and a gripper command
+(``act(obs) -> dict`` accepted by ``DommEnv.step``) in the same way, and owns the whole
+grasp:
 
-1. Until a fused grasp ``g_cur`` exists, approach the observed object: tcp target at a
-   stand-off in front of it (approach axis horizontal, from the robot toward the object),
-   camera gazing at it.
-2. Once ``g_cur`` exists, predict the grasp's future trajectory (``reactive``: none, the
+1. The object's current pose is *estimated* from the observations (:class:`ObjectTracker`:
+   a least-squares constant-velocity fit over the last ``track_window`` s of sightings,
+   which filters the pose noise and carries the estimate through frames in which the
+   object is not seen, for at most ``memory`` s). Until the object has been seen the
+   robot sweeps its view left and right (``search_rate`` rad/s, ``search_period`` s);
+   once lost, it turns toward where it was last seen.
+2. Until a grasp exists, approach the object: tcp target at a stand-off in front of it
+   (approach axis horizontal, from the robot toward the object), camera gazing at it.
+3. Once a grasp exists (the fused ``g_cur``, kept in the object's frame and moved with
+   the estimate), predict the grasp's future trajectory (``reactive``: none, the
    trajectory is ``g_cur`` repeated; ``lin`` / ``kf``: from the history of ``g_cur``;
    ``oracle``: the true future, ``g_cur`` carried along the object's true motion), blend
    it into the anticipation-guided target ``g*`` (paper eqs. alpha, future weights,
    target), and track ``g*`` backed off along its approach axis by ``alpha`` times the
    stand-off, so the gripper arrives along its approach axis.
-3. Trigger the grasp with the shared :class:`TriggerRule`.
+4. Close with the shared :class:`CloseRule`: from where the agent's own prediction puts
+   the grasp when the fingers meet it, not from where it is now.
+5. While the fingers close, keep tracking; once they have stopped, lift if they hold
+   something (the opening stayed above ``empty_opening``), else reopen and try again.
 
 None of this imports MuJoCo: the same agents drive a real robot given the same observation.
 """
@@ -31,27 +41,84 @@ from dynamoma.kinematics.rotations import (
     make_transform,
     matrix_to_pose9,
     pose9_to_matrix,
+    so3_exp,
 )
-from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation
+from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, fit_object_twist
 from dynamoma.predict.interface import History
 
-__all__ = ["TriggerRule", "GraspAgent", "make_agent", "AGENTS"]
+__all__ = ["CloseRule", "ObjectTracker", "GraspAgent", "make_agent", "AGENTS"]
+
+
+class ObjectTracker:
+    """Estimate of the object's current pose from its noisy, intermittent observations.
+
+    Sightings (``obs["object_visible"]``) of the last ``window`` s are fitted with a
+    constant twist (:func:`dynamoma.predict.baselines.fit_object_twist`): the estimate now
+    is the fitted line's value (noise filtered, no lag for a constant velocity), carried on
+    by the fitted velocity while the object is not seen, for at most ``memory`` s. The
+    velocity is clipped to ``max_speed`` m/s so one outlier cannot throw it far.
+    """
+
+    def __init__(self, window: float = 0.5, memory: float = 1.5, max_speed: float = 1.5) -> None:
+        self.window, self.memory, self.max_speed = window, memory, max_speed
+        self.reset()
+
+    def reset(self) -> None:
+        self._seen: deque[tuple[float, np.ndarray]] = deque()
+        self.velocity = np.zeros(3)
+
+    def update(self, obs: dict) -> np.ndarray | None:
+        """Feed this step's observation; the estimated pose now (4x4, world) or ``None``."""
+        t = float(obs["time"][0])
+        if bool(obs["object_visible"][0]):
+            self._seen.append((t, np.asarray(obs["object_pose"], float)))
+        # Keep the sightings of the last `window` s before the newest one.
+        while self._seen and self._seen[0][0] < self._seen[-1][0] - self.window - 1e-9:
+            self._seen.popleft()
+        if not self._seen or t - self._seen[-1][0] > self.memory:
+            self.velocity = np.zeros(3)
+            return None
+        trel = np.array([s[0] for s in self._seen]) - t
+        poses = np.stack([s[1] for s in self._seen])
+        fit = fit_object_twist(trel, poses, np.inf)
+        if fit is None:
+            self.velocity = np.zeros(3)
+            return poses[-1]
+        c_now, v, w = fit
+        speed = np.linalg.norm(v)
+        if speed > self.max_speed:
+            v = v * (self.max_speed / speed)
+            c_now = poses[-1, :3, 3] - v * trel[-1]
+        self.velocity = v
+        return make_transform(so3_exp(w * -trel[-1]) @ poses[-1, :3, :3], c_now)
+
+    @property
+    def last_seen(self) -> np.ndarray | None:
+        """The newest sighting's pose (4x4) or ``None``."""
+        return self._seen[-1][1] if self._seen else None
 
 
 @dataclass
-class TriggerRule:
-    """Grasp when, for ``hold_steps`` consecutive control steps, the tcp is within
-    ``pos_tol`` (m) and ``rot_tol_deg`` of the current fused grasp ``g_cur`` *and* has
-    settled on the agent's own target (within ``settle_tol`` m of it).
+class CloseRule:
+    """Command the close when, for ``hold_steps`` consecutive control steps, the tcp has
+    settled on the agent's own target (within ``settle_tol`` m), and the grasp *as the
+    agent predicts it*
+    ``close_time`` s from now (when the fingers meet the object) is within ``pos_tol`` (m)
+    and ``rot_tol_deg`` of where the tcp will be then (its pose now moved by its own
+    measured velocity).
 
-    With anticipation the target leads ``g_cur`` (it is where the grasp is going: about
-    0.16 s ahead at alpha = 0, i.e. up to 6.3 cm at 0.4 m/s), so ``pos_tol`` is looser than
-    ``settle_tol``; for a reactive agent the two conditions coincide."""
+    ``close_time`` 0.15 s is the simulated gripper's (0.2 m/s) time to close from fully
+    open onto a 5.5 cm object. No tolerance depends on speed: the speed enters through
+    the prediction, so a predictor that knows where the grasp goes closes in time, and
+    one that does not (reactive) closes on a grasp that has moved on by about speed x
+    ``close_time``.
+    """
 
-    pos_tol: float = 0.08
-    rot_tol_deg: float = 8.0
-    settle_tol: float = 0.015
-    hold_steps: int = 3
+    pos_tol: float = 0.02
+    settle_tol: float = 0.02
+    rot_tol_deg: float = 12.0
+    close_time: float = 0.15
+    hold_steps: int = 2
 
     def __post_init__(self) -> None:
         self._count = 0
@@ -59,18 +126,20 @@ class TriggerRule:
     def reset(self) -> None:
         self._count = 0
 
-    def update(self, T_tcp: np.ndarray, T_grasp: np.ndarray | None, T_target: np.ndarray | None = None) -> bool:
-        """Feed this step's tcp, ``g_cur`` and target poses (4x4; ``None`` if no grasp);
-        returns True when the grasp should be triggered."""
-        if T_grasp is None:
+    def update(self, T_tcp: np.ndarray, v_tcp: np.ndarray, target: np.ndarray, g_then: np.ndarray | None) -> bool:
+        """Feed the tcp pose (4x4) and velocity (m/s, world) now, the agent's target now
+        and the grasp ``close_time`` s ahead (4x4, world; ``None`` without a grasp); True
+        when to close."""
+        if g_then is None:
             self._count = 0
             return False
-        near = np.linalg.norm(T_tcp[:3, 3] - T_grasp[:3, 3]) <= self.pos_tol and float(
-            grasp_rotation_distance(T_tcp[:3, :3], T_grasp[:3, :3])
-        ) <= np.radians(self.rot_tol_deg)
-        T_target = T_grasp if T_target is None else T_target
-        settled = np.linalg.norm(T_tcp[:3, 3] - T_target[:3, 3]) <= self.settle_tol
-        self._count = self._count + 1 if (near and settled) else 0
+        p = T_tcp[:3, 3]
+        near = (
+            np.linalg.norm(p - target[:3, 3]) <= self.settle_tol
+            and np.linalg.norm(p + v_tcp * self.close_time - g_then[:3, 3]) <= self.pos_tol
+            and float(grasp_rotation_distance(T_tcp[:3, :3], g_then[:3, :3])) <= np.radians(self.rot_tol_deg)
+        )
+        self._count = self._count + 1 if near else 0
         return self._count >= self.hold_steps
 
 
@@ -86,18 +155,31 @@ def approach_pose(p_tcp: np.ndarray, p_object: np.ndarray, standoff: float) -> n
     return make_transform(np.stack([x, y, z], axis=1), np.asarray(p_object, float) - standoff * z)
 
 
+def _interpolate(traj: np.ndarray, g_now: np.ndarray, dt: float, t: float) -> np.ndarray:
+    """The 9-D pose ``t`` s ahead on ``[g_now, traj...]`` (spaced ``dt``), linear in the
+    position and the 6-D rotation (re-orthonormalised by the caller's conversion)."""
+    path = np.concatenate([np.asarray(g_now, float)[None], traj])
+    s = min(t / dt, len(path) - 1.0)
+    i = min(int(s), len(path) - 2)
+    f = s - i
+    return (1.0 - f) * path[i] + f * path[i + 1]
+
+
 class GraspAgent:
     """The shared behaviour (module docstring); subclasses choose :meth:`future`.
 
     ``horizon`` future steps spaced ``dt`` seconds are predicted; ``standoff`` (m) is the
     approach distance behind the grasp when far; ``history`` is how many past ``g_cur``
-    observations predictors see. When ``g_cur`` disappears (the object is too close to
-    the camera to be seen, or occluded by the gripper), the last one is kept in the
-    object's frame and carried along the observed object pose for ``memory`` seconds.
-    The camera gazes at the object until the tcp is within ``gaze_release`` m of ``g_cur``.
-    Within ``commit_distance`` m of ``g_cur`` the agent commits to that grasp (kept in the
-    object frame) and ignores the fusion switching to another one, so the final alignment
-    is not restarted; the commitment ends if the tcp falls back beyond twice that distance.
+    estimates predictors see. A grasp is kept in the object's frame and moved with the
+    object's estimate, for ``memory`` s after the fusion last gave one. The camera gazes
+    at the object until the tcp is within ``gaze_release`` m of the grasp. Within
+    ``commit_distance`` m the agent commits to that grasp and ignores the fusion
+    switching to another one, so the final alignment is not restarted; the commitment
+    ends if the tcp falls back beyond twice that distance. After the close the fingers
+    are given ``settle_time`` s to stop; an opening below ``empty_opening`` m means they
+    closed on nothing: reopen for ``reopen_time`` s and try again. A held object is lifted
+    by ``lift_height`` m; if, ``lift_check`` s into the lift, the object is seen more than
+    ``lift_lost_distance`` m from the tcp (its mesh origin), it was not gripped: reopen.
     """
 
     name = "base"
@@ -112,64 +194,117 @@ class GraspAgent:
         gaze_release: float = 0.25,
         commit_distance: float = 0.12,
         anticipation: AnticipationConfig = AnticipationConfig(),
-        trigger: TriggerRule | None = None,
+        close_rule: CloseRule | None = None,
+        settle_time: float = 0.12,
+        empty_opening: float = 0.004,
+        reopen_time: float = 0.5,
+        lift_height: float = 0.15,
+        lift_check: float = 0.6,
+        lift_lost_distance: float = 0.15,
+        search_rate: float = 1.0,
+        search_period: float = 8.0,
+        velocity_filter: float = 0.1,
     ) -> None:
         self.horizon, self.dt, self.standoff, self.memory = horizon, dt, standoff, memory
         self.gaze_release, self.commit_distance = gaze_release, commit_distance
         self.anticipation = anticipation
-        self.trigger = trigger or TriggerRule()
+        self.close_rule = close_rule or CloseRule()
+        self.settle_time, self.empty_opening, self.reopen_time = settle_time, empty_opening, reopen_time
+        self.lift_height, self.search_rate = lift_height, search_rate
+        self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance
+        self.velocity_filter, self.search_period = velocity_filter, search_period
+        self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
-        self._remembered: tuple[float, np.ndarray] | None = None  # (time, grasp in object frame)
-        self._committed = False
-        self.last_target: np.ndarray | None = None
-        self.last_alpha = 1.0
+        GraspAgent.reset(self)  # subclasses set up their own state after this
 
     def reset(self) -> None:
         self._history.clear()
-        self.trigger.reset()
-        self._remembered = None
+        self.close_rule.reset()
+        self.tracker.reset()
+        self._grasp_obj: tuple[float, np.ndarray] | None = None  # (time, grasp in object frame)
         self._committed = False
-        self.last_target = None
+        self._tcp_prev: tuple[float, np.ndarray] | None = None
+        self.tcp_velocity = np.zeros(3)
+        self.phase = "approach"  # approach | closing | lift | reopen
+        self._phase_since = 0.0
+        self._openings: deque[float] = deque(maxlen=4)
+        self._lift_target: np.ndarray | None = None
+        self._hold_target: np.ndarray | None = None
+        self.last_target: np.ndarray | None = None
         self.last_alpha = 1.0
 
-    def current_grasp(self, obs: dict) -> np.ndarray | None:
-        """``g_cur`` (9-D, world): the fused one, the committed one, or the remembered one
-        (see the class docstring); ``None`` if there is none."""
+    # ------------------------------------------------------------------ estimates
+    def current_grasp(self, obs: dict, T_obj: np.ndarray) -> np.ndarray | None:
+        """The grasp to go for now (9-D, world), on the object's estimate ``T_obj``: the
+        committed one, the fused ``g_cur``, or the remembered one; ``None`` if none."""
         t = float(obs["time"][0])
-        T_obj = obs["object_pose"]
         p_tcp = obs["tcp_pose"][:3, 3]
         if self._committed:
-            g = matrix_to_pose9(T_obj @ self._remembered[1])
+            g = matrix_to_pose9(T_obj @ self._grasp_obj[1])
             if np.linalg.norm(g[:3] - p_tcp) <= 2.0 * self.commit_distance:
                 return g
             self._committed = False
         if bool(obs["g_cur_valid"][0]):
-            g = np.asarray(obs["g_cur"], float)
-            self._remembered = (t, invert_transform(T_obj) @ pose9_to_matrix(g))
+            # The fusion expresses g_cur on the last observed pose: keep it in that frame.
+            g_obj = invert_transform(np.asarray(obs["object_pose"], float)) @ pose9_to_matrix(obs["g_cur"])
+            self._grasp_obj = (t, g_obj)
+            g = matrix_to_pose9(T_obj @ g_obj)
             self._committed = np.linalg.norm(g[:3] - p_tcp) <= self.commit_distance
             return g
-        if self._remembered is not None and t - self._remembered[0] <= self.memory:
-            return matrix_to_pose9(T_obj @ self._remembered[1])
+        if self._grasp_obj is not None and t - self._grasp_obj[0] <= self.memory:
+            return matrix_to_pose9(T_obj @ self._grasp_obj[1])
         return None
 
     def future(self, obs: dict, info: dict | None) -> np.ndarray:
         """Predicted grasp trajectory, ``horizon`` x 9 (world). Default: hold ``g_cur``."""
         return np.repeat(self._history[-1][1][None], self.horizon, axis=0)
 
+    # ------------------------------------------------------------------ acting
     def act(self, obs: dict, info: dict | None = None) -> dict:
-        """Targets for this step (a dict accepted by ``DommEnv.step``)."""
-        T_tcp = obs["tcp_pose"]
-        p_obj_center = obs["object_position"]
-        gaze = p_obj_center
-        g_cur = self.current_grasp(obs)
+        """Targets and gripper command for this step (a dict accepted by ``DommEnv.step``)."""
+        t = float(obs["time"][0])
+        T_tcp = np.asarray(obs["tcp_pose"], float)
+        if self._tcp_prev is not None and t > self._tcp_prev[0]:
+            # Low-passed (time constant velocity_filter s): the servoed tcp jitters by mm.
+            h = t - self._tcp_prev[0]
+            v = (T_tcp[:3, 3] - self._tcp_prev[1]) / h
+            self.tcp_velocity += (v - self.tcp_velocity) * min(1.0, h / self.velocity_filter)
+        self._tcp_prev = (t, T_tcp[:3, 3].copy())
+        self._openings.append(float(obs["q"][-1]))
+        T_obj = self.tracker.update(obs)
+        if self.phase in ("closing", "lift"):
+            return self._after_close(obs, info, T_obj, t)
+        if self.phase == "reopen" and t - self._phase_since >= self.reopen_time:
+            self._set_phase("approach", t)
+        if T_obj is None:
+            return self._search(obs)
+        g_cur = self.current_grasp(obs, T_obj)
+        # The observed centre, moved with the estimate.
+        T_seen = np.asarray(obs["object_pose"], float)
+        p_center = T_obj[:3, :3] @ (T_seen[:3, :3].T @ (obs["object_position"] - T_seen[:3, 3])) + T_obj[:3, 3]
         if g_cur is None:
             self._history.clear()
-            self.trigger.reset()
+            self.close_rule.reset()
             self.last_alpha = 1.0
-            target = approach_pose(T_tcp[:3, 3], p_obj_center, self.standoff)
+            target = approach_pose(T_tcp[:3, 3], p_center, self.standoff)
             self.last_target = target
-            return {"tcp_target": target, "gaze_point": gaze, "grasp": False}
-        t = float(obs["time"][0])
+            return {"tcp_target": target, "gaze_point": p_center, "close": False}
+        target, twist, traj, alpha = self._track(obs, info, g_cur, T_tcp, t)
+        close = False
+        if self.phase == "approach":
+            # Where the grasp will be, and where the tcp will be, when the fingers meet it.
+            tc = self.close_rule.close_time
+            g_then = _interpolate(traj, g_cur, self.dt, tc)
+            close = self.close_rule.update(T_tcp, self.tcp_velocity, target, pose9_to_matrix(g_then))
+            if close:
+                self._set_phase("closing", t)
+        # Near the grasp the gripper itself keeps the object in view; the gaze task would
+        # only fight the final alignment.
+        gaze = None if np.linalg.norm(T_tcp[:3, 3] - g_cur[:3]) < self.gaze_release else p_center
+        return {"tcp_target": target, "tcp_twist": twist, "gaze_point": gaze, "close": close}
+
+    def _track(self, obs, info, g_cur, T_tcp, t):
+        """Anticipation-guided target for grasp ``g_cur``: (target 4x4, twist, trajectory, alpha)."""
         if self._history and t <= self._history[-1][0]:
             self._history.pop()
         self._history.append((t, g_cur))
@@ -182,12 +317,67 @@ class GraspAgent:
         target = T_star.copy()
         target[:3, 3] -= alpha * self.standoff * T_star[:3, 2]
         self.last_target, self.last_alpha = target, alpha
-        grasp = self.trigger.update(T_tcp, pose9_to_matrix(g_cur), target)
-        # Near the grasp the gripper itself keeps the object in view; the gaze task would
-        # only fight the final alignment.
-        if np.linalg.norm(T_tcp[:3, 3] - g_cur[:3]) < self.gaze_release:
-            gaze = None
-        return {"tcp_target": target, "tcp_twist": twist, "gaze_point": gaze, "grasp": grasp}
+        return target, twist, traj, alpha
+
+    def _after_close(self, obs, info, T_obj, t) -> dict:
+        """Closing (keep tracking the grasp), then lift what is held or reopen."""
+        T_tcp = np.asarray(obs["tcp_pose"], float)
+        if self.phase == "closing":
+            g = self.current_grasp(obs, T_obj) if T_obj is not None else None
+            if g is not None:
+                # The fingers are meeting the grasp now: track it, not the lead target,
+                # with the predicted grasp velocity as feed-forward.
+                _, twist, traj, _ = self._track(obs, info, g, T_tcp, t)
+                twist = np.zeros(6)
+                twist[:3] = (traj[0, :3] - g[:3]) / self.dt
+                target = self._hold_target = pose9_to_matrix(g)
+            else:
+                target, twist = (self._hold_target if self._hold_target is not None else T_tcp), None
+            settled = len(self._openings) >= 3 and max(self._openings) - min(self._openings) < 5e-4
+            if t - self._phase_since >= self.settle_time and settled:
+                if self._openings[-1] < self.empty_opening:
+                    self._set_phase("reopen", t)
+                    return {"tcp_target": target, "tcp_twist": twist, "close": False}
+                self._set_phase("lift", t)
+                self._lift_target = T_tcp.copy()
+                self._lift_target[2, 3] += self.lift_height
+            return {"tcp_target": target, "tcp_twist": twist, "close": True}
+        # Lift: straight up from where the grip was made, base stopped. An object that is
+        # seen staying behind was not gripped: reopen and try again.
+        if (T_obj is not None and bool(obs["object_visible"][0]) and t - self._phase_since >= self.lift_check
+                and np.linalg.norm(T_obj[:3, 3] - T_tcp[:3, 3]) > self.lift_lost_distance):
+            self._set_phase("reopen", t)
+            return {"tcp_target": T_tcp, "base_command": np.zeros(2), "close": False}
+        return {"tcp_target": self._lift_target, "base_command": np.zeros(2), "close": True}
+
+    def _search(self, obs: dict) -> dict:
+        """No estimate of the object: sweep the view (it has never been seen) or turn in
+        place toward where it was last seen, the arm in its pose relative to the base."""
+        self._history.clear()
+        self.close_rule.reset()
+        T_tcp = np.asarray(obs["tcp_pose"], float)
+        last = self.tracker.last_seen
+        q = np.asarray(obs["q"], float)
+        if last is None:
+            # Never seen: sweep the view left and right of the start heading, a cycle
+            # every search_period s (yaw amplitude search_rate * period / 2 pi).
+            phase = 2.0 * np.pi * float(obs["time"][0]) / self.search_period
+            omega = float(self.search_rate * np.cos(phase))
+        else:
+            c, s = np.cos(q[2]), np.sin(q[2])
+            d = last[:3, 3] - np.r_[q[:2], 0.0]
+            bearing = np.arctan2(-s * d[0] + c * d[1], c * d[0] + s * d[1])
+            omega = float(np.sign(bearing) * self.search_rate) if abs(bearing) > 0.05 else 0.0
+        Rz = make_transform(so3_exp([0.0, 0.0, omega * 0.02]), np.zeros(3))
+        base = make_transform(so3_exp([0.0, 0.0, q[2]]), np.r_[q[:2], 0.0])
+        target = base @ Rz @ invert_transform(base) @ T_tcp
+        self.last_target = target
+        return {"tcp_target": target, "base_command": np.array([0.0, omega]), "close": False}
+
+    def _set_phase(self, phase: str, t: float) -> None:
+        self.phase, self._phase_since = phase, t
+        if phase != "closing":
+            self.close_rule.reset()
 
     def _history_obj(self) -> History:
         times = np.array([h[0] for h in self._history])

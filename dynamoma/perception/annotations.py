@@ -396,7 +396,9 @@ def load_annotations(
     out = annotate_mesh(mesh, cfg, g, seed=seed, name=name)
     out.key = key
     out.save(path)
-    return out
+    # What is stored differs from the fresh arrays in the last bit (the poses are rebuilt on
+    # loading): hand out the stored form, so a cold and a warm cache give the same episode.
+    return ObjectGrasps.load(path)
 
 
 def _build_one(args) -> AnnotationSummary:

@@ -203,6 +203,10 @@ def _local_coords(points: np.ndarray, R: np.ndarray, c: np.ndarray) -> tuple[np.
     return out[0], out[1], out[2]
 
 
+#: Larger than any coordinate (m) of a point in a candidate frame (float32).
+_FAR = np.float32(1e30)
+
+
 def _in_range(V: np.ndarray, rng: tuple[float, float], margin: float) -> np.ndarray:
     """``rng[0] - margin <= V <= rng[1] + margin`` with one comparison (|V - mid| <= half)."""
     mid = np.float32(0.5 * (rng[0] + rng[1]))
@@ -241,7 +245,7 @@ def _patch_normal(mask: np.ndarray, ny: np.ndarray, N: np.ndarray,
     normals are all orthogonal to y gets their plain mean (orthogonal to y, so it fails the
     friction test), or a zero vector.
     """
-    wm = np.where(mask, ny, 0.0)
+    wm = ny * mask  # = np.where(mask, ny, 0), without the slow masked select
     if weights is not None:
         wm = wm * weights[None, :]
     out = wm @ N  # = sum of w |n . y| * (sign-aligned n)
@@ -378,8 +382,11 @@ def evaluate_grasps(
     slab = _in_range(X, g.finger_x, m) & _in_range(Z, g.finger_z, m)
     inwin = slab & (np.abs(Y) <= (win[:, None] / 2).astype(np.float32))
     n1 = inwin.sum(1)
-    ymax = np.where(inwin, Y, -np.inf).max(1)
-    ymin = np.where(inwin, Y, np.inf).min(1)
+    # Masked extremes by arithmetic: a select with a scattered boolean mask (np.where) is
+    # ten times slower here. Outside the mask the values drop below any coordinate.
+    off = (~inwin) * _FAR
+    ymax = (Y - off).max(1)
+    ymin = (Y + off).min(1)
     has = n1 > 0
     ymax, ymin = np.where(has, ymax, 0.0), np.where(has, ymin, 0.0)
     w = (ymax - ymin).astype(float)

@@ -203,7 +203,7 @@ def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
         T[:3, :3] = so3_exp(n_rot) @ T[:3, :3]
         a["tcp_target"] = T
         if hover:
-            a["grasp"] = False
+            a["close"] = False
         obs, _, terminated, truncated, info = env.step(a)
         k += 1
         if terminated or truncated:

@@ -1,7 +1,8 @@
 """DOMM metrics, as the paper defines them, plus our stricter extras.
 
-All are evaluated at the moment the grasp is triggered (or at the episode limit for an
-episode that never triggers, which counts as a failure of every metric):
+All are evaluated at the moment the agent first commands the close (an episode that
+never closes fails every metric); :mod:`dynamoma.sim.evaluation` takes them and adds
+HoldSR:
 
 * GazeSR: the wrist camera observes the object: at least ``gaze_min_fraction`` (10 %)
   of its surface points are inside the view frustum (beyond the near plane), and the
@@ -13,7 +14,8 @@ episode that never triggers, which counts as a failure of every metric):
 * Strict GraspSR: the same with 0.03 m.
 
   Both are computed with :class:`dynamoma.perception.matching.GraspMatcher`.
-* EStep: mean episode length over all trials, failures counted as ``max_steps`` (900).
+* EStep: mean episode length over all trials (the step of the first close), an episode
+  without GraspSR counted as the scenario's ``episode_steps`` (900 by default).
 """
 
 from __future__ import annotations
@@ -38,7 +40,6 @@ class MetricConfig:
     grasp_pos_tol: float = 0.10
     grasp_rot_tol_deg: float = 10.0
     strict_pos_tol: float = 0.03
-    max_steps: int = 900
 
 
 def gaze_success(

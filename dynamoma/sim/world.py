@@ -7,11 +7,17 @@ Actuation, per control step of ``dt`` seconds split into physics sub-steps:
   (the controller already keeps ``v``, ``omega`` and wheel speeds within limits);
 * arm: position servos (with gravity compensation of the links) tracking the integral of
   the commanded joint velocities, clipped to the joint limits;
-* gripper: one force-limited position servo per finger.
+* gripper: one force-limited position servo per finger; the commanded opening is
+  approached at most at ``HandConfig.gripper_speed`` (m/s), as a real gripper closes.
 
-The object is kinematic (its free joint is overwritten from an :class:`ObjectMotion`
-every sub-step) until :meth:`World.release_object` hands it to physics, e.g. once the
-gripper has closed, so that a real grasp can be checked.
+The object is a free body held by a *hand*: a mocap body that follows the
+:class:`ObjectMotion` and a stiff but compliant weld between the two (time constant
+``HandConfig.hold_timeconst``; the object lags the motion by about ``2 * timeconst * speed``,
+0.6 cm at 0.6 m/s). The hand lets go on a *stable grip* only: both fingers pressing on the
+object with at least ``grip_force`` N each for ``grip_time`` s without a break. From then on
+the object moves under physics and contacts alone; a gripper that bumps the object before
+that is resisted by the hand, as a person holding it would. :meth:`World.release_object`
+lets go by hand (tests, scripted drops).
 """
 
 from __future__ import annotations
@@ -27,10 +33,34 @@ from dynamoma.kinematics.rotations import matrix_to_quat, so3_log
 from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, get_configuration, set_configuration
 from dynamoma.sim.scene import build_scene
 
-__all__ = ["World", "CameraFrame", "OBJECT_BODY"]
+__all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY"]
 
 #: Name of the target object's body (its frame is the mesh file's frame).
 OBJECT_BODY = "object"
+#: Name of the mocap body that carries the object until the gripper holds it.
+HAND_BODY = "hand"
+
+
+@dataclass(frozen=True)
+class HandConfig:
+    """How the object is held before the grasp and let go on a stable grip.
+
+    ``hold_timeconst`` (s): weld stiffness (MuJoCo ``solref`` time constant, at least two
+    physics steps); ``grip_force`` (N): normal force each finger must exert on the object;
+    ``grip_time`` (s): how long both must without a break; ``gripper_speed`` (m/s): the
+    fastest rate of change of the gripper opening (0.085 m closes in 0.43 s at 0.2).
+    """
+
+    hold_timeconst: float = 0.005
+    grip_force: float = 5.0
+    grip_time: float = 0.1
+    gripper_speed: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("hold_timeconst", "grip_force", "grip_time", "gripper_speed"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"HandConfig.{name} must be a positive finite number, got {v!r}")
 
 
 @dataclass
@@ -61,6 +91,7 @@ class World:
         gains: ActuatorGains = ActuatorGains(),
         object_center: np.ndarray | None = None,
         render_size: tuple[int, int] | None = None,
+        hand: HandConfig = HandConfig(),
     ) -> None:
         path = Path(object_mesh)
         if not path.is_file():
@@ -83,6 +114,18 @@ class World:
             density=object_density, friction=[1.0, 0.02, 0.001], rgba=[0.85, 0.45, 0.2, 1.0],
             condim=4,
         )
+        if hand.hold_timeconst < 2 * physics_dt:
+            raise ValueError(f"hold_timeconst {hand.hold_timeconst} s is below two physics steps ({2 * physics_dt} s)")
+        spec.worldbody.add_body(name=HAND_BODY, mocap=True, pos=[3.0, 0.0, 1.0])
+        hold = spec.add_equality(
+            name="hand_hold", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+            name1=HAND_BODY, name2=OBJECT_BODY,
+        )
+        hold.solref = [hand.hold_timeconst, 1.0]
+        # anchor, relative position, relative quaternion (wxyz), torque scale: the object's
+        # frame coincides with the hand's.
+        hold.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0], float)
+        self.hand = hand
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.physics_dt = physics_dt
@@ -95,13 +138,19 @@ class World:
         self._obj_vadr = m.joint("object_free").dofadr[0]
         self._obj_body = m.body(OBJECT_BODY).id
         self._obj_geom = m.geom("object_geom").id
+        self._hand_mocap = m.body_mocapid[m.body(HAND_BODY).id]
+        self._hold_eq = m.equality("hand_hold").id
+        self._finger_bodies = tuple(m.body(b).id for b in ("left_finger", "right_finger"))
         self._cam = m.camera(CAMERA_NAME).id
         self._renderer = None
         self._render_size = render_size or (robot.camera.width, robot.camera.height)
         self.motion = None
-        self.object_free = False
+        self.held = True
+        self.release_time: float | None = None
+        self._grip_since: float | None = None
         self.time = 0.0
         self._arm_target = np.zeros(robot.n_arm)
+        self._width_target = robot.gripper_max
         self._q_base = np.zeros(3)
 
     # ------------------------------------------------------------------ state
@@ -113,11 +162,14 @@ class World:
         self._q_base = q[:3].copy()
         self._arm_target = q[self.robot.arm_slice].copy()
         self.data.ctrl[self._arm_act] = self._arm_target
+        self._width_target = float(q[-1])
         self.data.ctrl[self._grip_act] = q[-1] / max(len(self._grip_act), 1)
         self.motion = motion
-        self.object_free = False
+        self.held, self.release_time, self._grip_since = True, None, None
+        self.data.eq_active[self._hold_eq] = 1
         self.time = 0.0
         self._place_object(0.0)
+        self._move_hand(0.0)
         mujoco.mj_forward(self.model, self.data)
 
     def q(self) -> np.ndarray:
@@ -131,10 +183,15 @@ class World:
         T[:3, 3] = self.data.xpos[self._obj_body]
         return T
 
+    @property
+    def center_in_mesh(self) -> np.ndarray:
+        """The object's centre in its mesh frame (m): what the motion drives."""
+        return -self._T_center_mesh[:3, 3]
+
     def object_center(self) -> np.ndarray:
         """World position (m) of the object's centre frame (what the motion drives)."""
         T = self.object_pose()
-        return T[:3, :3] @ -self._T_center_mesh[:3, 3] + T[:3, 3]
+        return T[:3, :3] @ self.center_in_mesh + T[:3, 3]
 
     def object_points(self, n: int = 200) -> np.ndarray:
         """``n`` of the object mesh's vertices (fixed subset), in the world frame (m)."""
@@ -155,27 +212,53 @@ class World:
         return T
 
     def release_object(self) -> None:
-        """Stop driving the object: from now on it moves under physics and contacts."""
-        self.object_free = True
+        """The hand lets go now: from then on the object moves under physics and contacts."""
+        if self.held:
+            self.held = False
+            self.release_time = self.time
+            self.data.eq_active[self._hold_eq] = 0
+
+    def finger_forces(self) -> np.ndarray:
+        """Normal force (N) of each finger (left, right) on the object now."""
+        out = np.zeros(2)
+        f6 = np.zeros(6)
+        m, d = self.model, self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 == self._obj_geom:
+                other = m.geom_bodyid[c.geom2]
+            elif c.geom2 == self._obj_geom:
+                other = m.geom_bodyid[c.geom1]
+            else:
+                continue
+            for k, b in enumerate(self._finger_bodies):
+                if other == b:
+                    mujoco.mj_contactForce(m, d, i, f6)
+                    out[k] += abs(f6[0])
+        return out
 
     def finger_contacts(self) -> int:
         """How many of the two fingers touch the object now."""
-        fingers = {self.model.body(b).id for b in ("left_finger", "right_finger")}
-        touching = set()
-        for i in range(self.data.ncon):
-            c = self.data.contact[i]
-            b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
-            if self._obj_geom in (c.geom1, c.geom2):
-                other = b2 if c.geom1 == self._obj_geom else b1
-                if other in fingers:
-                    touching.add(other)
-        return len(touching)
+        return int(np.count_nonzero(self.finger_forces() > 0.0))
+
+    def _update_grip(self) -> None:
+        """Let go once both fingers have pressed on the object for ``grip_time`` s."""
+        if (self.finger_forces() >= self.hand.grip_force).all():
+            if self._grip_since is None:
+                self._grip_since = self.time
+            if self.time - self._grip_since >= self.hand.grip_time - 1e-9:
+                self.release_object()
+        else:
+            self._grip_since = None
 
     # ------------------------------------------------------------------ stepping
     def step(self, u: np.ndarray, gripper_opening: float, dt: float) -> None:
         """Apply the command ``u = [v, omega, arm velocities]`` and a gripper opening (m)
-        for ``dt`` seconds (a whole number of physics steps)."""
+        for ``dt`` seconds (a whole number of physics steps). The opening is clipped to
+        ``[0, gripper_max]`` and approached at ``HandConfig.gripper_speed``."""
         u = self.robot.check_u(u)
+        if not np.isfinite(gripper_opening):
+            raise ValueError(f"gripper opening must be finite, got {gripper_opening!r}")
         n = int(round(dt / self.physics_dt))
         if n < 1 or abs(n * self.physics_dt - dt) > 1e-9:
             raise ValueError(f"dt = {dt} s is not a whole number of physics steps of {self.physics_dt} s")
@@ -183,7 +266,8 @@ class World:
         arm_start = self._arm_target
         self._arm_target = np.clip(self._arm_target + u[2:] * dt, robot.arm_lower, robot.arm_upper)
         width = float(np.clip(gripper_opening, 0.0, robot.gripper_max))
-        self.data.ctrl[self._grip_act] = width / max(len(self._grip_act), 1)
+        max_change = self.hand.gripper_speed * self.physics_dt
+        n_fingers = max(len(self._grip_act), 1)
         q3 = np.concatenate([self._q_base, np.zeros(robot.n_arm + 1)])
         ub = np.concatenate([u[:2], np.zeros(robot.n_arm)])
         # Velocity feed-forward: with ctrl = target + (kv / kp) qd_cmd the servo force is
@@ -192,14 +276,17 @@ class World:
         for k in range(n):
             ramp = arm_start + (self._arm_target - arm_start) * (k + 1) / n
             self.data.ctrl[self._arm_act] = ramp + feedforward
+            self._width_target += float(np.clip(width - self._width_target, -max_change, max_change))
+            self.data.ctrl[self._grip_act] = self._width_target / n_fingers
             q3 = robot.integrate(q3, ub, self.physics_dt)
             self.data.qpos[self._base_qadr] = q3[:3]
             th = q3[2]
             self.data.qvel[self._base_vadr] = [u[0] * np.cos(th), u[0] * np.sin(th), u[1]]
             mujoco.mj_step(self.model, self.data)
             self.time += self.physics_dt
-            if not self.object_free:
-                self._place_object(self.time)
+            if self.held:
+                self._move_hand(self.time)
+                self._update_grip()
         self._q_base = q3[:3].copy()
         self.data.qpos[self._base_qadr] = self._q_base
         mujoco.mj_forward(self.model, self.data)
@@ -207,7 +294,13 @@ class World:
     def _mesh_pose(self, t: float) -> np.ndarray:
         return self.motion.pose(t) @ self._T_center_mesh
 
+    def _move_hand(self, t: float) -> None:
+        T = self._mesh_pose(t)
+        self.data.mocap_pos[self._hand_mocap] = T[:3, 3]
+        self.data.mocap_quat[self._hand_mocap] = matrix_to_quat(T[:3, :3], "wxyz")
+
     def _place_object(self, t: float) -> None:
+        """Put the object exactly on its motion at ``t``, moving with it (episode start)."""
         T = self._mesh_pose(t)
         self.data.qpos[self._obj_qadr : self._obj_qadr + 3] = T[:3, 3]
         self.data.qpos[self._obj_qadr + 3 : self._obj_qadr + 7] = matrix_to_quat(T[:3, :3], "wxyz")

@@ -33,7 +33,7 @@ def _obs(t, valid=True):
     return {
         "time": np.array([t]), "tcp_pose": make_transform(np.eye(3), np.array([0.5, 0.0, 0.9])),
         "camera_pose": make_transform(cam_R, np.array([0.4, 0.0, 1.0])), "object_pose": T_obj,
-        "object_position": T_obj[:3, 3], "g_cur": g if valid else np.zeros(9), "g_cur_valid": np.array([int(valid)]),
+        "object_position": T_obj[:3, 3], "object_visible": np.array([1], np.int8), "g_cur": g if valid else np.zeros(9), "g_cur_valid": np.array([int(valid)]),
         "candidates": cands, "candidates_mask": (np.arange(32) < 3).astype(np.int8),
     }
 
@@ -43,7 +43,7 @@ def test_agent_predicts_and_acts(checkpoint):
     assert isinstance(agent.predictor, DiffusionPredictor) and agent.horizon == 8
     agent.reset()
     a = agent.act(_obs(0.0, valid=False))
-    assert a["grasp"] is False and agent.last_prediction is None  # approach, no grasp yet
+    assert a["close"] is False and agent.last_prediction is None  # approach, no grasp yet
     for k in range(1, 30):
         a = agent.act(_obs(0.02 * k))
         assert np.all(np.isfinite(a["tcp_target"])) and a["tcp_target"].shape == (4, 4)

@@ -1,14 +1,21 @@
-"""End-to-end behaviour of the DOMM environment and the model-based controllers."""
+"""End-to-end behaviour of the DOMM environment (closed-loop grasping) and the
+model-based controllers."""
 
 import numpy as np
 import pytest
 
 from dynamoma.agents import AGENTS, make_agent
-from dynamoma.sim.env import DommEnv
-from dynamoma.sim.runner import aggregate, format_table, run_trial
+from dynamoma.sim.env import Action, DommEnv
+from dynamoma.sim.evaluation import OUTCOMES
 from dynamoma.sim.scenarios import preset
 
 OBJECTS = ("043_phillips_screwdriver", "077_rubiks_cube")
+# Every observation key; nothing else may appear (ground truth lives in info only).
+OBS_KEYS = {
+    "q", "tcp_pose", "camera_pose", "object_pose", "object_position", "object_visible", "object_age",
+    "frame_valid", "candidates", "candidates_mask", "g_cur", "g_cur_valid", "grasp_features",
+    "grasp_features_mask", "time",
+}
 
 
 @pytest.fixture(scope="module")
@@ -16,26 +23,32 @@ def cache(tmp_path_factory):
     return str(tmp_path_factory.mktemp("grasps"))
 
 
-def _static(steps=400):
+def _static(steps=400, objects=OBJECTS):
     return preset("frontal").replace(
         name="static", speed=(0.0, 0.0), rotation_rate_deg=0.0, wander_lateral=0.0, wander_vertical=0.0,
-        start_distance=(1.1, 1.3), height=(0.6, 1.0), objects=OBJECTS, episode_steps=steps,
+        start_distance=(1.1, 1.3), height=(0.6, 1.0), objects=objects, episode_steps=steps,
     )
 
 
-def _run(env, agent, seed, max_steps=None):
+def _run(env, agent, seed, use_info=True):
     obs, info = env.reset(seed=seed)
     agent.reset()
-    n = 0
+    targets = []
     while True:
-        obs, _, term, trunc, info = env.step(agent.act(obs, info))
-        n += 1
-        if term or trunc or (max_steps and n >= max_steps):
-            return info, n
+        a = agent.act(obs, info if use_info else None)
+        targets.append(np.asarray(a["tcp_target"], float).copy())
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            return info["result"], np.array(targets)
 
 
-def test_same_seed_same_episode(cache):
-    env = DommEnv(_static(60).replace(speed=(0.2, 0.3), setting="lateral", name="lat"), grasp_source="camera", cache_dir=cache)
+def _hold_pose(env):
+    return env.robot.pose("tcp", env.world.q())
+
+
+@pytest.mark.parametrize("source", ["annotations", "camera"])
+def test_same_seed_same_episode(cache, source):
+    env = DommEnv(_static(60).replace(speed=(0.2, 0.3), setting="lateral", name="lat"), grasp_source=source, cache_dir=cache)
     runs = []
     for _ in range(2):
         obs, info = env.reset(seed=3)
@@ -43,62 +56,86 @@ def test_same_seed_same_episode(cache):
         agent = make_agent("kf")
         agent.reset()
         tcps = []
-        for _ in range(25):
-            obs, *_ , info = env.step(agent.act(obs, info))
+        for _ in range(20):
+            obs, *_, info = env.step(agent.act(obs, info))
             tcps.append(obs["tcp_pose"].copy())
         runs.append((first, np.array(tcps), info["object"]))
     (a, ta, oa), (b, tb, ob) = runs
     assert oa == ob and set(a) == set(b)
     for k in a:
-        assert np.array_equal(a[k], b[k]), k
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
     assert np.array_equal(ta, tb)
     obs_other, _ = env.reset(seed=4)
-    assert not np.array_equal(obs_other["object_pose"], a["object_pose"])
-    assert env.observation_space.contains(a) or set(a) == set(env.observation_space.spaces)
+    assert not np.array_equal(obs_other["object_pose"], a["object_pose"], equal_nan=True)
 
 
-def test_oracle_grasps_a_static_object_in_most_seeds(cache):
-    env = DommEnv(_static(), grasp_source="annotations", cache_dir=cache)
-    results = [_run(env, make_agent("oracle"), seed)[0]["result"] for seed in range(6)]
-    successes = sum(r.grasp for r in results)
-    assert successes >= 4, [(r.object, r.triggered, r.pos_error, r.rot_error_deg) for r in results]
-    for r in results:
-        if r.grasp:  # GraspSR success is a tcp pose close to an annotated grasp
-            assert r.triggered and r.pos_error <= 0.10 and r.rot_error_deg <= 10.0
+def test_observation_carries_no_ground_truth(cache):
+    env = DommEnv(preset("lateral").replace(objects=OBJECTS[:1]), grasp_source="annotations", cache_dir=cache)
+    obs, info = env.reset(seed=1)
+    assert set(obs) == OBS_KEYS and set(obs) <= set(env.observation_space.spaces)
+    seen_stale, seen = False, False
+    for _ in range(400):
+        obs, *_, info = env.step({"tcp_target": _hold_pose(env)})
+        if obs["object_visible"][0]:
+            # observed with noise: never the true pose itself
+            assert not np.allclose(obs["object_pose"], info["true_object_pose"], atol=1e-6)
+            assert obs["object_age"][0] == 0.0
+            seen = True
+        elif np.isfinite(obs["object_pose"]).all():
+            seen_stale = True  # the last sighting, with its age
+            assert obs["object_age"][0] > 0.0
+        else:
+            assert obs["object_age"][0] == np.inf and not obs["g_cur_valid"][0]
+    # a lateral object starts out of view and crosses it
+    assert seen
+
+
+def test_agents_need_no_info(cache):
+    """Every agent but the oracle gives the same episode with and without ``info``."""
+    sc = preset("frontal").replace(objects=OBJECTS[:1], episode_steps=120, start_distance=(1.4, 1.5))
+    env = DommEnv(sc, grasp_source="annotations", cache_dir=cache)
+    for name in sorted(set(AGENTS) - {"oracle", "dynamoma"}) + ["dynamoma"]:
+        (r1, t1), (r2, t2) = (_run(env, make_agent(name), seed=1, use_info=u) for u in (True, False))
+        assert np.array_equal(t1, t2) and r1.outcome == r2.outcome, name
+    with pytest.raises(ValueError, match="info"):
+        _run(env, make_agent("oracle"), seed=1, use_info=False)
+
+
+def test_closing_far_away_holds_nothing_and_never_closing_scores_nothing(cache):
+    env = DommEnv(_static(80), grasp_source="annotations", cache_dir=cache)
+    env.reset(seed=0)
+    r = None
+    while r is None:  # close at once, 1 m from the object, and keep the arm still
+        _, _, term, trunc, info = env.step({"tcp_target": _hold_pose(env), "close": True})
+        r = info.get("result")
+    assert r.closed and r.steps == 1 and not (r.grasp or r.gaze or r.hold) and r.outcome == "no_grip"
+    env.reset(seed=0)
+    r = None
+    while r is None:
+        *_, info = env.step({"tcp_target": _hold_pose(env)})
+        r = info.get("result")
+    assert not (r.closed or r.grasp or r.gaze or r.grasp_strict or r.hold)
+    assert r.outcome == "no_close" and r.steps == 80 and r.episode_steps == 80 and np.isnan(r.pos_error)
+
+
+def test_oracle_grasps_lifts_and_holds_a_still_object(cache):
+    env = DommEnv(_static(500), grasp_source="annotations", cache_dir=cache)
+    results = [_run(env, make_agent("oracle"), seed)[0] for seed in range(6)]
+    held = [r for r in results if r.hold]
+    assert len(held) >= 4, [(r.object, r.outcome, r.pos_error) for r in results]
+    for r in held:  # a hold needs a close on an annotated grasp, a release and a lift
+        assert r.closed and r.release_step is not None and r.steps < r.release_step < r.episode_steps
+    assert all(r.outcome in OUTCOMES for r in results)
 
 
 @pytest.mark.parametrize("setting", ["frontal", "lateral", "chasing", "handover_easy", "handover_hard"])
-def test_every_controller_runs_a_full_episode(cache, setting):
+def test_every_controller_runs_closed_loop(cache, setting):
     sc = preset(setting).replace(objects=OBJECTS[:1], episode_steps=40)
     env = DommEnv(sc, grasp_source="annotations", cache_dir=cache)
     for name in AGENTS:
-        info, n = _run(env, make_agent(name), seed=1)
-        r = info["result"]
-        assert n <= 40 and r.steps in (n, 900) and r.setting == sc.name
-        assert np.isfinite(info["true_object_pose"]).all()
-
-
-def test_trigger_time_metrics_follow_the_tcp_pose(cache):
-    env = DommEnv(_static().replace(start_distance=(2.4, 2.6)), grasp_source="annotations", cache_dir=cache)
-    env.reset(seed=0)
-    ann = env.annotations(env.object_name)
-    T_obj = env.world.object_pose()
-    # A tcp on an annotated grasp scores, 0.2 m away it does not (the env's matcher).
-    matcher = env.matcher(env.object_name)
-    T = T_obj @ ann.transforms[0]
-    assert matcher.success(T, T_obj) and matcher.match(T, T_obj).position_error < 1e-9
-    far = T.copy()
-    far[:3, 3] += 0.2 * T[:3, 2]
-    assert matcher.match(far, T_obj).position_error > 0.0
-    # Triggering at once (object 1.5 m beyond the tcp) fails GraspSR and GazeSR (the
-    # object must be within 0.5 m of the camera).
-    obs, _, term, _, info = env.step({"tcp_target": obs_tcp(env), "grasp": True})
-    r = info["result"]
-    assert term and r.triggered and not r.grasp and not r.gaze and r.steps == 1
-
-
-def obs_tcp(env):
-    return env.robot.pose("tcp", env.world.q())
+        r, targets = _run(env, make_agent(name), seed=1)
+        assert r.episode_steps <= 40 and r.setting == sc.name and r.outcome in OUTCOMES
+        assert np.isfinite(targets).all()
 
 
 def test_bad_input(cache):
@@ -110,22 +147,17 @@ def test_bad_input(cache):
     with pytest.raises(RuntimeError, match="reset"):
         env.step({"tcp_target": np.eye(4)})
     env.reset(seed=0)
+    q0 = env.world.q()
     with pytest.raises(ValueError, match="NaN"):
         env.step({"tcp_target": np.full((4, 4), np.nan)})
     with pytest.raises(ValueError, match="unknown action"):
         env.step({"tcp_target": np.eye(4), "gripper_force": 3})
+    for bad in (np.nan, "open", None, True):
+        with pytest.raises(ValueError, match="gripper"):
+            env.step({"tcp_target": _hold_pose(env), "gripper": bad})
+    with pytest.raises(ValueError, match="close"):
+        env.step({"tcp_target": _hold_pose(env), "close": "yes"})
+    assert np.array_equal(env.world.q(), q0)  # rejected actions move nothing
+    assert Action(np.eye(4), gripper=np.float32(0.05), close=np.bool_(True)).close is True
     with pytest.raises(ValueError, match="unknown controller"):
         make_agent("telepathy")
-
-
-def test_runner_records_a_crash_as_a_failed_trial(cache):
-    bad = preset("frontal").replace(objects=("no_such_thing",))
-    rec = run_trial(bad, "reactive", seed=0, grasp_source="annotations", cache_dir=cache)
-    assert rec["error"] and "unknown object" in rec["error"] and rec["grasp"] is False and rec["steps"] == 900
-    good = run_trial(_static(30), "reactive", seed=0, grasp_source="annotations", cache_dir=cache)
-    # Records are plain JSON types (numpy bools would be written as strings).
-    assert all(type(good[k]) is bool for k in ("triggered", "gaze", "grasp", "grasp_strict", "physical"))
-    agg = aggregate([rec | {"setting": "static"}, good])
-    assert agg["static"]["trials"] == 2 and agg["static"]["errors"] == 1
-    assert agg["static"]["EStep"] == pytest.approx((900 + (good["steps"] if good["grasp"] else 900)) / 2)
-    assert "static" in format_table({"reactive": agg}, ["static"])

@@ -1,0 +1,177 @@
+"""What the robot perceives in one control step: the DOMM observation.
+
+The robot sees the object only through its wrist camera, and only while it is visible:
+
+* camera mode (``grasp_source="camera"``): the wrist depth and target mask are rendered,
+  the mask is eroded by ``scenario.mask_erosion_px``, and the object counts as visible when
+  at least ``scenario.min_visible_pixels`` target pixels remain; the analytic detector
+  turns the masked depth into grasp candidates;
+* annotation mode (``"annotations"``, fast, for training and sweeps): the object is
+  visible when at least 10 % of its surface points lie in the camera's frustum within its
+  depth range; the candidates are the annotated grasps that approach from the camera's
+  side, with ``scenario.candidate_position_noise`` (m) of position noise.
+
+A whole wrist frame is lost with probability ``scenario.frame_dropout`` (nothing is seen
+that step). While the object is visible its pose is observed with the scenario's pose
+noise (``obs_position_noise`` m, ``obs_rotation_noise_deg`` deg, per frame, independent);
+otherwise ``object_pose`` and ``object_position`` hold the **last observed value** and
+``object_age`` says how old it is (s); before the first sighting they are NaN and the age
+is ``inf``. Nothing in the observation is ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+from scipy.ndimage import binary_erosion
+
+from dynamoma.kinematics.robot import RobotModel
+from dynamoma.kinematics.rotations import make_transform, matrix_to_pose9, so3_exp
+from dynamoma.perception.detector import GraspDetector
+from dynamoma.perception.fusion import FusionConfig, GraspFusion
+from dynamoma.perception.grasps import GraspSet
+from dynamoma.perception.pointcloud import PinholeIntrinsics
+from dynamoma.sim.metrics import gaze_success
+from dynamoma.sim.scenarios import Scenario
+from dynamoma.sim.world import World
+
+__all__ = ["Sensing", "MAX_CANDIDATES", "ANNOTATION_MIN_FRACTION"]
+
+#: Rows of the ``candidates`` observation (the best by score; zero-padded).
+MAX_CANDIDATES = 32
+#: Annotation mode: fraction of the object's surface points in the frustum to see it.
+ANNOTATION_MIN_FRACTION = 0.1
+
+
+class Sensing:
+    """Builds the observation of one episode, step by step (see the module docstring).
+
+    ``annotations(name)`` returns the dense annotations of object ``name`` (annotation
+    mode only). Randomness (pose noise, candidate noise, dropout, the detector's seeds)
+    comes from the episode seed given to :meth:`reset`.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        scenario: Scenario,
+        grasp_source: str,
+        fusion: FusionConfig,
+        annotations: Callable[[str], GraspSet],
+    ) -> None:
+        self.robot, self.scenario, self.grasp_source = robot, scenario, grasp_source
+        self.fusion_config = fusion
+        self._annotations = annotations
+        cam = robot.camera
+        self.intrinsics = PinholeIntrinsics.from_fov(scenario.camera_width, scenario.camera_height, cam.fovy_deg)
+        self.timing = {"render": 0.0, "perception": 0.0, "fusion": 0.0}
+
+    def reset(self, seed: int, object_name: str) -> None:
+        """Start an episode: fresh fusion, noise streams and detector from ``seed``."""
+        self.object_name = object_name
+        self._rng = np.random.default_rng([seed, 1])
+        self._detector = GraspDetector(seed=np.random.default_rng([seed, 2]))
+        self.fusion = GraspFusion(self.fusion_config)
+        self._last_pose = np.full((4, 4), np.nan)
+        self._last_seen = -np.inf
+        self.timing = dict.fromkeys(self.timing, 0.0)
+
+    # ------------------------------------------------------------------ per step
+    def observe(self, world: World) -> dict[str, np.ndarray]:
+        """This step's observation dict (keys as in :class:`~dynamoma.sim.env.DommEnv`)."""
+        sc, robot = self.scenario, self.robot
+        q = world.q()
+        T_cam = robot.pose(robot.frames.camera, q)
+        T_tcp = robot.pose(robot.frames.tcp)
+        frame_ok = not (sc.frame_dropout > 0 and self._rng.random() < sc.frame_dropout)
+        extra: dict[str, np.ndarray] = {}
+        if self.grasp_source == "camera":
+            grasps, visible, extra = self._camera(world, T_cam, frame_ok)
+        else:
+            grasps, visible = self._annotation_candidates(world, T_cam, frame_ok)
+        T_obj = None
+        if visible:
+            T_true = world.object_pose()
+            R = so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3)) @ T_true[:3, :3]
+            T_obj = make_transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3))
+            self._last_pose, self._last_seen = T_obj, world.time
+        t0 = time.perf_counter()
+        # Without a fresh pose the fusion keeps moving its grasps with the last one.
+        fused = self.fusion.update(grasps if visible else None, T_world_object=T_obj)
+        self.timing["fusion"] += time.perf_counter() - t0
+        cands = np.zeros((MAX_CANDIDATES, 10))
+        cmask = np.zeros(MAX_CANDIDATES, np.int8)
+        k = min(len(grasps), MAX_CANDIDATES) if visible else 0
+        if k:
+            order = np.argsort(-grasps.scores)[:k]
+            cands[:k, :9] = matrix_to_pose9(grasps.transforms[order])
+            cands[:k, 9] = grasps.scores[order]
+            cmask[:k] = 1
+        T_last = self._last_pose
+        obs = {
+            "q": q,
+            "tcp_pose": T_tcp,
+            "camera_pose": T_cam,
+            "object_pose": T_last.copy(),
+            # The observed centre moves with the observed pose (same noise).
+            "object_position": T_last[:3, :3] @ world.center_in_mesh + T_last[:3, 3],
+            "object_visible": np.array([visible], np.int8),
+            "object_age": np.array([world.time - self._last_seen]),
+            "frame_valid": np.array([frame_ok], np.int8),
+            "candidates": cands,
+            "candidates_mask": cmask,
+            "g_cur": fused.g_cur_pose9 if fused.valid else np.zeros(9),
+            "g_cur_valid": np.array([fused.valid], np.int8),
+            "grasp_features": fused.features,
+            "grasp_features_mask": fused.mask.astype(np.int8),
+            "time": np.array([world.time]),
+        }
+        obs.update(extra)
+        return obs
+
+    # ------------------------------------------------------------------ sources
+    def _camera(self, world: World, T_cam: np.ndarray, frame_ok: bool):
+        sc = self.scenario
+        H, W = sc.camera_height, sc.camera_width
+        if not frame_ok:
+            return GraspSet.empty(), False, {"depth": np.zeros((H, W)), "mask": np.zeros((H, W), np.int8)}
+        t0 = time.perf_counter()
+        frame = world.render_wrist()
+        t1 = time.perf_counter()
+        mask = frame.mask
+        if sc.mask_erosion_px > 0:
+            mask = binary_erosion(mask, iterations=sc.mask_erosion_px)
+        visible = int(mask.sum()) >= sc.min_visible_pixels
+        grasps = GraspSet.empty()
+        if visible:
+            grasps = self._detector.detect_depth(frame.depth, self.intrinsics, mask, T_world_camera=T_cam)
+        self.timing["render"] += t1 - t0
+        self.timing["perception"] += time.perf_counter() - t1
+        return grasps, visible, {"depth": frame.depth, "mask": mask.astype(np.int8)}
+
+    def _annotation_candidates(self, world: World, T_cam: np.ndarray, frame_ok: bool):
+        """Annotated grasps as a detector on this view would give them: approaching from
+        the camera's side, ranked by score x alignment of the approach axis with the line
+        of sight, the best ``MAX_CANDIDATES`` with position noise."""
+        if not frame_ok:
+            return GraspSet.empty(), False
+        t0 = time.perf_counter()
+        cam = self.robot.camera
+        visible = gaze_success(T_cam, world.object_points(50), cam, cam.far, ANNOTATION_MIN_FRACTION)
+        ann = self._annotations(self.object_name)
+        if not visible or len(ann) == 0:
+            self.timing["perception"] += time.perf_counter() - t0
+            return GraspSet.empty(), visible
+        T = world.object_pose() @ ann.transforms
+        sight = T[:, :3, 3] - T_cam[:3, 3]
+        sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+        align = np.einsum("nj,nj->n", T[:, :3, 2], sight)
+        rank = np.where(align > 0.5, ann.scores * align, -np.inf)
+        idx = np.argsort(-rank)[:MAX_CANDIDATES]
+        idx = idx[np.isfinite(rank[idx])]
+        T = T[idx].copy()
+        T[:, :3, 3] += self._rng.normal(0.0, self.scenario.candidate_position_noise, (len(idx), 3))
+        self.timing["perception"] += time.perf_counter() - t0
+        return GraspSet(T, ann.scores[idx], ann.widths[idx]), visible
