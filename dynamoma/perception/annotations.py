@@ -398,7 +398,9 @@ def load_annotations(
     out.save(path)
     # What is stored differs from the fresh arrays in the last bit (the poses are rebuilt on
     # loading): hand out the stored form, so a cold and a warm cache give the same episode.
-    return ObjectGrasps.load(path)
+    stored = ObjectGrasps.load(path)
+    stored.from_cache, stored.build_seconds = False, out.build_seconds
+    return stored
 
 
 def _build_one(args) -> AnnotationSummary:

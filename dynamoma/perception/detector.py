@@ -203,11 +203,21 @@ class GraspDetector:
         rng_p = np.linalg.norm(rays, axis=1)
         ray_tree = cKDTree(rays / rng_p[:, None])
         k, s = np.nonzero(fails)
-        probe = cp[k, s] + side[k, s] * (1.5 * self.config.voxel_size)
-        pr = probe - vp
-        pr_n = np.linalg.norm(pr, axis=1)
-        dist, _ = ray_tree.query(pr / pr_n[:, None], k=1)
-        silhouette = dist > self.config.voxel_size / pr_n
+        voxel = self.config.voxel_size
+
+        def near_a_ray(q: np.ndarray, which: np.ndarray) -> np.ndarray:
+            # Whether a visible point's ray passes within ``voxel`` of each point ``q``
+            # (angle voxel / range); the tree search stops beyond the largest such angle.
+            qn = np.linalg.norm(q - vp, axis=1)
+            lim = voxel / qn
+            out = np.zeros(len(q), bool)
+            if which.any():
+                dist, _ = ray_tree.query((q[which] - vp) / qn[which, None], k=1,
+                                         distance_upper_bound=float(lim[which].max()) * (1 + 1e-9))
+                out[which] = dist <= lim[which]
+            return out
+
+        silhouette = ~near_a_ray(cp[k, s] + side[k, s] * (1.5 * voxel), np.ones(len(k), bool))
         # The silhouette edge must run across the closing axis: stepping along the edge
         # (orthogonal to the closing axis and the ray) on both sides stays on the object.
         # The hidden surface then has the closing direction, made orthogonal to the ray,
@@ -217,12 +227,9 @@ class GraspDetector:
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         tangent = np.cross(side[k, s], u)
         tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
-        step = 2.5 * self.config.voxel_size
+        step = 2.5 * voxel
         for sign in (1.0, -1.0):
-            q = c + sign * step * tangent - vp
-            qn = np.linalg.norm(q, axis=1)
-            dist_t, _ = ray_tree.query(q / qn[:, None], k=1)
-            silhouette &= dist_t <= self.config.voxel_size / qn
+            silhouette &= near_a_ray(c + sign * step * tangent, silhouette)
         n_inf = side[k, s] - np.sum(side[k, s] * u, axis=1, keepdims=True) * u
         nn = np.linalg.norm(n_inf, axis=1, keepdims=True)
         silhouette &= nn[:, 0] > 0.5

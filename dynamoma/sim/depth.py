@@ -243,8 +243,9 @@ class RayCastCamera:
         pixels inside ``rect``: the nearest face hit at a non-negative distance, as
         ``mj_ray`` (slab test)."""
         r0, r1, c0, c1 = rect
-        M = data.geom_xmat[g].reshape(3, 3).T @ R  # camera -> box frame
-        o = M @ (p - data.geom_xpos[g])  # camera centre in the box frame
+        Rg = data.geom_xmat[g].reshape(3, 3)
+        M = Rg.T @ R  # camera -> box frame
+        o = Rg.T @ (p - data.geom_xpos[g])  # camera centre in the box frame
         L = M @ self._dirs_t.reshape(3, self.intrinsics.height, self.intrinsics.width)[:, r0:r1, c0:c1].reshape(3, -1)
         h = self.model.geom_size[g][:, None]
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -30,15 +30,19 @@ import numpy as np
 
 from dynamoma.kinematics.robot import RobotModel
 from dynamoma.kinematics.rotations import matrix_to_quat, so3_log
+from dynamoma.perception.pointcloud import PinholeIntrinsics
+from dynamoma.sim.depth import RayCastCamera, housing_body
 from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, get_configuration, set_configuration
 from dynamoma.sim.scene import build_scene
 
-__all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY"]
+__all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "DEPTH_METHODS"]
 
 #: Name of the target object's body (its frame is the mesh file's frame).
 OBJECT_BODY = "object"
 #: Name of the mocap body that carries the object until the gripper holds it.
 HAND_BODY = "hand"
+#: How :meth:`World.render_wrist` can make depth and mask (see there).
+DEPTH_METHODS = ("raycast", "egl")
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,10 @@ class World:
         object_center: np.ndarray | None = None,
         render_size: tuple[int, int] | None = None,
         hand: HandConfig = HandConfig(),
+        depth_method: str = "raycast",
     ) -> None:
+        if depth_method not in DEPTH_METHODS:
+            raise ValueError(f"depth_method must be one of {DEPTH_METHODS}, got {depth_method!r}")
         path = Path(object_mesh)
         if not path.is_file():
             raise FileNotFoundError(f"object mesh not found: {path}")
@@ -144,6 +151,8 @@ class World:
         self._cam = m.camera(CAMERA_NAME).id
         self._renderer = None
         self._render_size = render_size or (robot.camera.width, robot.camera.height)
+        self.depth_method = depth_method
+        self._raycaster: RayCastCamera | None = None
         self.motion = None
         self.held = True
         self.release_time: float | None = None
@@ -311,14 +320,24 @@ class World:
         self.data.qvel[self._obj_vadr + 3 : self._obj_vadr + 6] = so3_log(T[:3, :3].T @ Tn[:3, :3]) / h
 
     # ------------------------------------------------------------------ camera
-    def render_wrist(self, rgb: bool = False) -> CameraFrame:
-        """Render the wrist camera: depth (m, 0 outside the camera's depth range), the
-        object's mask and optionally RGB."""
-        from dynamoma.sim.render import make_renderer
+    def render_wrist(self, rgb: bool = False, method: str | None = None) -> CameraFrame:
+        """The wrist camera's frame at ``render_size``: depth (m along the optical axis, 0
+        outside the camera's [near, far] range), the object's mask and optionally RGB.
 
-        if self._renderer is None:
-            self._renderer = make_renderer(self.model, *self._render_size)
-        r = self._renderer
+        ``method`` (default: the world's ``depth_method``) makes depth and mask:
+        ``"raycast"`` (:class:`dynamoma.sim.depth.RayCastCamera`, about 1 ms on one CPU
+        core) or ``"egl"`` (MuJoCo's OpenGL renderer, about ten times slower on a CPU).
+        They agree to the micrometre and the pixel, except that OpenGL does not draw
+        surfaces nearer than its clip plane (about 5 cm) where ray casting finds them
+        (no depth there). RGB always comes from OpenGL.
+        """
+        method = self.depth_method if method is None else method
+        if method == "raycast":
+            frame = self._raycast_wrist()
+            return CameraFrame(frame.depth, frame.mask, self._render_rgb() if rgb else None)
+        if method != "egl":
+            raise ValueError(f"method must be one of {DEPTH_METHODS}, got {method!r}")
+        r = self._gl_renderer()
         cam = self.robot.camera
         # Shadows and reflections change no depth or label: skip them (a third faster).
         flags = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION)
@@ -335,13 +354,36 @@ class World:
         r.disable_segmentation_rendering()
         # Channel 0 is the object id, channel 1 its type (mjOBJ_GEOM = 5).
         mask = (seg[..., 0] == self._obj_geom) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
-        image = None
-        if rgb:
-            for f in flags:
-                r.scene.flags[f] = 1
-            r.update_scene(self.data, camera=self._cam)
-            image = r.render().copy()
-        return CameraFrame(depth=depth, mask=mask & (depth > 0), rgb=image)
+        for f in flags:
+            r.scene.flags[f] = 1
+        return CameraFrame(depth=depth, mask=mask & (depth > 0), rgb=self._render_rgb() if rgb else None)
+
+    def _gl_renderer(self):
+        from dynamoma.sim.render import make_renderer
+
+        if self._renderer is None:
+            self._renderer = make_renderer(self.model, *self._render_size)
+        return self._renderer
+
+    def _render_rgb(self) -> np.ndarray:
+        """The wrist camera's RGB image (H x W x 3 uint8) from OpenGL."""
+        r = self._gl_renderer()
+        r.update_scene(self.data, camera=self._cam)
+        return r.render().copy()
+
+    def _raycast_wrist(self) -> CameraFrame:
+        """Depth and object mask by ray casting (built on the first call)."""
+        T_cam = self.site_pose("camera")
+        if self._raycaster is None:
+            cam = self.robot.camera
+            m = self.model
+            self._raycaster = RayCastCamera(
+                m, PinholeIntrinsics.from_fov(*self._render_size, cam.fovy_deg), cam.near, cam.far,
+                camera_body=int(m.cam_bodyid[self._cam]),
+                body_exclude=housing_body(m, self.data, T_cam[:3, 3]),
+            )
+        depth, geom = self._raycaster.render(self.data, T_cam)
+        return CameraFrame(depth=depth, mask=geom == self._obj_geom)
 
     def close(self) -> None:
         """Free the renderer's GL context."""

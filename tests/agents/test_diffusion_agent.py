@@ -31,7 +31,7 @@ def _obs(t, valid=True):
     cands[:3, :9] = g
     cands[:3, 9] = [0.9, 0.8, 0.7]
     return {
-        "time": np.array([t]), "tcp_pose": make_transform(np.eye(3), np.array([0.5, 0.0, 0.9])),
+        "time": np.array([t]), "q": np.r_[np.zeros(9), 0.085], "tcp_pose": make_transform(np.eye(3), np.array([0.5, 0.0, 0.9])),
         "camera_pose": make_transform(cam_R, np.array([0.4, 0.0, 1.0])), "object_pose": T_obj,
         "object_position": T_obj[:3, 3], "object_visible": np.array([1], np.int8), "g_cur": g if valid else np.zeros(9), "g_cur_valid": np.array([int(valid)]),
         "candidates": cands, "candidates_mask": (np.arange(32) < 3).astype(np.int8),

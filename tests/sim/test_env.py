@@ -102,10 +102,10 @@ def test_agents_need_no_info(cache):
 
 
 def test_closing_far_away_holds_nothing_and_never_closing_scores_nothing(cache):
-    env = DommEnv(_static(80), grasp_source="annotations", cache_dir=cache)
+    env = DommEnv(_static(80).replace(start_distance=(2.4, 2.6)), grasp_source="annotations", cache_dir=cache)
     env.reset(seed=0)
     r = None
-    while r is None:  # close at once, 1 m from the object, and keep the arm still
+    while r is None:  # close at once, 1.5 m from the object, and keep the arm still
         _, _, term, trunc, info = env.step({"tcp_target": _hold_pose(env), "close": True})
         r = info.get("result")
     assert r.closed and r.steps == 1 and not (r.grasp or r.gaze or r.hold) and r.outcome == "no_grip"

@@ -51,8 +51,13 @@ def test_object_follows_its_motion_then_falls_when_released(robot, world):
     world.reset(robot.ready(), motion)
     for _ in range(25):
         world.step(np.zeros(robot.nu), 0.085, 0.02)
-    assert np.allclose(world.object_pose(), motion.pose(0.5), atol=1e-9)
+    # The hand's weld lags the motion by about 2 x 0.005 s x speed (<= 4 mm at 0.4 m/s).
+    T, T_ref = world.object_pose(), motion.pose(0.5)
+    assert np.linalg.norm(T[:3, 3] - T_ref[:3, 3]) < 2 * 0.005 * motion.speed + 1e-3
+    assert np.allclose(T[:3, :3], T_ref[:3, :3], atol=5e-3)
+    assert world.held
     world.release_object()
+    assert not world.held and world.release_time == pytest.approx(0.5)
     z0 = world.object_pose()[2, 3]
     for _ in range(10):
         world.step(np.zeros(robot.nu), 0.085, 0.02)
@@ -75,3 +80,29 @@ def test_wrist_depth_and_mask_see_the_object_where_it_is(robot, world):
     dist = np.linalg.norm(pts[:3].T - centre_cam[:3], axis=1)
     assert dist.max() < np.linalg.norm([0.03, 0.03, 0.06]) + 0.01
     assert np.median(np.abs(pts[0] / pts[2])) < 0.2  # near the image centre
+
+
+def test_the_hand_lets_go_only_on_a_stable_two_finger_grip(robot, world):
+    q0 = robot.ready()
+    T = robot.pose("tcp", q0)
+    still = _still(sample_motion(preset("frontal"), np.random.default_rng(0)), T[:3, 3])
+    still = dataclasses.replace(still, R0=np.eye(3))  # the 6 cm faces across the fingers
+    world.reset(q0, still)
+    for _ in range(10):  # open: no contact, held
+        world.step(np.zeros(robot.nu), robot.gripper_max, 0.02)
+    assert world.held and world.finger_contacts() == 0
+    for _ in range(10):  # closing at 0.2 m/s: the fingers meet the 6 cm box after about 0.12 s
+        world.step(np.zeros(robot.nu), 0.0, 0.02)
+    assert world.q()[-1] > 0.05  # the gripper's rate limit: still closing or just touching
+    for _ in range(20):
+        world.step(np.zeros(robot.nu), 0.0, 0.02)
+    assert not world.held and (world.finger_forces() >= world.hand.grip_force).all()
+    assert world.q()[-1] == pytest.approx(0.06, abs=0.005)  # stopped by the box
+    u = np.zeros(robot.nu)
+    u[3] = -0.3  # shoulder lift: the arm raises the box, which stays between the fingers
+    z0 = world.object_pose()[2, 3]
+    for _ in range(40):
+        world.step(u, 0.0, 0.02)
+    assert world.object_pose()[2, 3] > z0 + 0.05 and world.finger_contacts() == 2
+    with pytest.raises(ValueError, match="finite"):
+        world.step(np.zeros(robot.nu), float("nan"), 0.02)
