@@ -8,7 +8,12 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
+# The simulation's matrices are small: BLAS threads only contend with the benchmark's
+# worker processes (a camera-mode detector frame takes 7.2 ms with them, 4.4 ms without).
+# Set before numpy loads; a user's own setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 
 def _info(args: argparse.Namespace) -> int:

@@ -200,21 +200,21 @@ class GraspDetector:
         side = np.stack([ydir, -ydir], axis=1)  # outward direction of each finger (K, 2, 3)
         # Silhouette test in ray space: is any visible point on the ray just beyond the contact?
         rays = P - vp
-        rng_p = np.linalg.norm(rays, axis=1)
-        ray_tree = cKDTree(rays / rng_p[:, None])
+        rays_t = np.ascontiguousarray((rays / np.linalg.norm(rays, axis=1, keepdims=True)).T)  # (3, M) unit
         k, s = np.nonzero(fails)
         voxel = self.config.voxel_size
 
         def near_a_ray(q: np.ndarray, which: np.ndarray) -> np.ndarray:
-            # Whether a visible point's ray passes within ``voxel`` of each point ``q``
-            # (angle voxel / range); the tree search stops beyond the largest such angle.
-            qn = np.linalg.norm(q - vp, axis=1)
-            lim = voxel / qn
+            # Whether the ray of a visible point passes within the angle voxel / range of
+            # each point ``q`` (``which`` of them): unit vectors within the chord
+            # ``lim`` have a dot product of at least ``1 - lim^2 / 2``. One product over
+            # all pairs is cheaper than tree queries on clouds this small.
             out = np.zeros(len(q), bool)
             if which.any():
-                dist, _ = ray_tree.query((q[which] - vp) / qn[which, None], k=1,
-                                         distance_upper_bound=float(lim[which].max()) * (1 + 1e-9))
-                out[which] = dist <= lim[which]
+                qv = q[which] - vp
+                qn = np.linalg.norm(qv, axis=1, keepdims=True)
+                lim = voxel / qn
+                out[which] = np.any((qv / qn) @ rays_t >= 1.0 - 0.5 * lim * lim, axis=1)
             return out
 
         silhouette = ~near_a_ray(cp[k, s] + side[k, s] * (1.5 * voxel), np.ones(len(k), bool))

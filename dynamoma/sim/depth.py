@@ -8,15 +8,24 @@ transparent geoms skipped) and uses the renderer's pixel-centre convention: pixe
 ``(row v, column u)`` looks along ``((u - cx) / fx, (v - cy) / fy, 1)`` with the centred
 intrinsics of :meth:`dynamoma.perception.pointcloud.PinholeIntrinsics.from_fov`.
 
-Every pixel gets the nearest of four exact sources:
+Every pixel gets the nearest of five exact sources, each over the pixels that can see it:
 
 * planes, in closed form over the whole image;
 * geoms rigidly attached to the camera (same ``body_weldid``: the gripper's palm, the
-  wrist), ray cast once and cached, since they never move in the image;
+  wrist), ray cast once on the first frame (some 20 ms) and cached, since they never
+  move in the image (the cache assumes their sizes and colours stay as they were);
+* boxes (the fingers), in closed form (slab test);
 * mesh geoms wholly in front of the camera (the target object), rasterised with a
   z-buffer at the pixel centres (the depth of a triangle is exact there, as on a ray);
-* every other geom, by ``mujoco.mj_multiRay`` on the pixels inside its projected
-  bounding box only (those rays test the whole scene).
+* every other geom (spheres, capsules, cylinders, height fields, meshes crossing the
+  camera plane or too large on screen), by ``mujoco.mj_multiRay``, whose rays test the
+  whole scene.
+
+Every non-plane geom whose bounding sphere meets the view frustum is bounded by the
+projection of its bounding box; a geom is only looked for inside that image rectangle.
+The result equals ``mj_multiRay`` through every pixel (1e-9 m, same geom ids; see
+``tests/sim/test_depth.py``) at about a quarter of its cost. Flexes and skins are
+not seen.
 
 Difference from the OpenGL depth buffer: OpenGL clips surfaces nearer than its near
 plane (``model.vis.map.znear`` times the model extent, 5 cm here) and shows what lies
@@ -92,7 +101,8 @@ class RayCastCamera:
     ``near``, ``far``: valid depth range (m), outside of which a pixel gets depth 0 and
     geom -1; ``camera_body``: the body carrying the camera (its welded geoms are cached;
     -1: nothing is cached); ``geomgroup``: the six geom groups to see; ``body_exclude``:
-    a body whose geoms are ignored (-1: none).
+    a body whose geoms are ignored (-1: none). Which geoms are seen, their sizes and the
+    meshes are read from ``model`` here, once: build a new camera after changing them.
     """
 
     def __init__(
@@ -193,18 +203,18 @@ class RayCastCamera:
             Rg = data.geom_xmat[g].reshape(3, 3)
             Rcg = R.T @ Rg  # plane axes in the camera frame (columns)
             lpnt = Rg.T @ (p - data.geom_xpos[g])  # camera centre in the plane's frame
+            if lpnt[2] < 0:  # behind the plane: its front face is out of sight
+                continue
             dz = Rcg[:, 2] @ self._dirs_t  # ray directions along the plane's normal
-            front = dz < -mujoco.mjMINVAL
-            x = np.where(front, lpnt[2] / -np.where(front, dz, -1.0), np.inf)
-            x[(x < 0) | (x > self.far)] = np.inf
+            with np.errstate(divide="ignore"):
+                x = lpnt[2] / -dz
+            hit = (dz < -mujoco.mjMINVAL) & (x <= self.far)
             size = self.model.geom_size[g]
             for k in (0, 1):
                 # Only a plane edge within reach can cut a hit short of ``far``.
                 if 0 < size[k] < abs(lpnt[k]) + self.far * self._reach:
-                    hit = np.isfinite(x)
-                    out = np.abs(lpnt[k] + np.where(hit, x, 0.0) * (Rcg[:, k] @ self._dirs_t)) > size[k]
-                    x[hit & out] = np.inf
-            closer = x < depth
+                    hit &= np.abs(lpnt[k] + np.where(hit, x, 0.0) * (Rcg[:, k] @ self._dirs_t)) <= size[k]
+            closer = hit & (x < depth)
             depth[closer], geom[closer] = x[closer], g
 
     def _cast(self, data: mujoco.MjData, R: np.ndarray, p: np.ndarray, idx: np.ndarray, depth: np.ndarray,
@@ -269,24 +279,33 @@ class RayCastCamera:
         P = (R.T @ Rg) @ Vt + (R.T @ (data.geom_xpos[g] - p))[:, None]  # vertices (3, n), camera frame
         iz = 1.0 / P[2]
         u, v = K.fx * P[0] * iz + K.cx, K.fy * P[1] * iz + K.cy
-        ua, ub, uc, va, vb, vc = u[F0], u[F1], u[F2], v[F0], v[F1], v[F2]
-        # Pixel centres (integer coordinates) inside each triangle's bounding box.
+        # Most triangles are smaller than a pixel and hold no pixel centre (integer
+        # coordinates): those whose three vertices lie strictly between the same two
+        # integers in u, or in v, are dropped first on integer codes (2 floor(u), plus 1
+        # off the integers).
+        A, B, C = F0, F1, F2
+        for x in (u, v):
+            fx = np.floor(x)
+            code = (2 * fx).astype(np.int32) + (x != fx)
+            a = code[A]
+            keep = np.flatnonzero(~((a == code[B]) & (a == code[C]) & (a & 1).astype(bool)))
+            A, B, C = A[keep], B[keep], C[keep]
+        ua, ub, uc, va, vb, vc = u[A], u[B], u[C], v[A], v[B], v[C]
+        # Pixel centres inside each remaining triangle's bounding box.
         r0, r1, c0, c1 = rect
         u0 = np.maximum(np.ceil(np.minimum(np.minimum(ua, ub), uc)), c0)
         v0 = np.maximum(np.ceil(np.minimum(np.minimum(va, vb), vc)), r0)
         nu = (np.minimum(np.floor(np.maximum(np.maximum(ua, ub), uc)), c1 - 1) - u0 + 1).clip(0).astype(np.intp)
         nv = (np.minimum(np.floor(np.maximum(np.maximum(va, vb), vc)), r1 - 1) - v0 + 1).clip(0).astype(np.intp)
         count = nu * nv
-        f = np.flatnonzero(count)
-        count = count[f]
         total = int(count.sum())
         if total > _MAX_RASTER_OVERDRAW * (r1 - r0) * (c1 - c0):
             return None
-        tri = np.repeat(f, count)
+        tri = np.repeat(np.arange(len(count)), count)
         k = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-        width = np.repeat(nu[f], count)
+        width = nu[tri]
         pu, pv = u0[tri] + k % width, v0[tri] + k // width
-        A, B, C = F0[tri], F1[tri], F2[tri]
+        A, B, C = A[tri], B[tri], C[tri]
         uA, uB, uC, vA, vB, vC = u[A] - pu, u[B] - pu, u[C] - pu, v[A] - pv, v[B] - pv, v[C] - pv
         # Edge functions: twice the signed areas of the sub-triangles opposite each vertex.
         w0, w1, w2 = uB * vC - vB * uC, uC * vA - vC * uA, uA * vB - vA * uB

@@ -221,7 +221,10 @@ class DommEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start episode ``seed`` (default: the scenario's seed). Same seed, same episode.
+        """Start episode ``seed`` (default: the scenario's seed). Same seed, same episode:
+        the same object, motion, noise and first observation exactly, and the same states
+        up to floating-point rounding (the last bit can differ with memory alignment in
+        vectorised sums; measured below 1e-13 m over 20 steps).
 
         ``options={"object": name}`` picks the object instead of the seed's draw.
         """

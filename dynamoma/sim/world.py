@@ -251,7 +251,8 @@ class World:
         return int(np.count_nonzero(self.finger_forces() > 0.0))
 
     def _update_grip(self) -> None:
-        """Let go once both fingers have pressed on the object for ``grip_time`` s."""
+        """Let go once both fingers have pressed on the object for ``grip_time`` s
+        (checked at the end of each control step)."""
         if (self.finger_forces() >= self.hand.grip_force).all():
             if self._grip_since is None:
                 self._grip_since = self.time
@@ -282,6 +283,12 @@ class World:
         # Velocity feed-forward: with ctrl = target + (kv / kp) qd_cmd the servo force is
         # kp (target - q) + kv (qd_cmd - qd), which tracks a ramp without lag.
         feedforward = self._kv_over_kp * u[2:]
+        if self.held:  # the hand's path over this step, sampled once (cheap to blend)
+            T_end = self._mesh_pose(self.time + n * self.physics_dt)
+            p0, p1 = self.data.mocap_pos[self._hand_mocap].copy(), T_end[:3, 3]
+            q0, q1 = self.data.mocap_quat[self._hand_mocap].copy(), matrix_to_quat(T_end[:3, :3], "wxyz")
+            if q0 @ q1 < 0:
+                q1 = -q1
         for k in range(n):
             ramp = arm_start + (self._arm_target - arm_start) * (k + 1) / n
             self.data.ctrl[self._arm_act] = ramp + feedforward
@@ -294,11 +301,15 @@ class World:
             mujoco.mj_step(self.model, self.data)
             self.time += self.physics_dt
             if self.held:
-                self._move_hand(self.time)
-                self._update_grip()
+                f = (k + 1) / n
+                qh = (1.0 - f) * q0 + f * q1
+                self.data.mocap_pos[self._hand_mocap] = (1.0 - f) * p0 + f * p1
+                self.data.mocap_quat[self._hand_mocap] = qh / np.linalg.norm(qh)
         self._q_base = q3[:3].copy()
         self.data.qpos[self._base_qadr] = self._q_base
         mujoco.mj_forward(self.model, self.data)
+        if self.held:
+            self._update_grip()
 
     def _mesh_pose(self, t: float) -> np.ndarray:
         return self.motion.pose(t) @ self._T_center_mesh
@@ -325,11 +336,12 @@ class World:
         outside the camera's [near, far] range), the object's mask and optionally RGB.
 
         ``method`` (default: the world's ``depth_method``) makes depth and mask:
-        ``"raycast"`` (:class:`dynamoma.sim.depth.RayCastCamera`, about 1 ms on one CPU
-        core) or ``"egl"`` (MuJoCo's OpenGL renderer, about ten times slower on a CPU).
-        They agree to the micrometre and the pixel, except that OpenGL does not draw
-        surfaces nearer than its clip plane (about 5 cm) where ray casting finds them
-        (no depth there). RGB always comes from OpenGL.
+        ``"raycast"`` (:class:`dynamoma.sim.depth.RayCastCamera`, about 1.5 ms per frame
+        at 160 x 96 on one CPU core) or ``"egl"`` (MuJoCo's OpenGL renderer, two passes,
+        about 12 ms with Mesa on the same core; see ``docs/wrist_camera.md``). They agree to a micrometre in depth and
+        to a pixel or two in the mask (OpenGL snaps vertices to a sub-pixel grid), except
+        that OpenGL does not draw surfaces nearer than its clip plane (about 5 cm) where
+        ray casting finds them (no depth there). RGB always comes from OpenGL.
         """
         method = self.depth_method if method is None else method
         if method == "raycast":

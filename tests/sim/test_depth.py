@@ -1,11 +1,11 @@
 """The ray-cast wrist camera against MuJoCo's OpenGL renderer and brute-force mj_multiRay.
 
-Tolerances (measured on 200 frames of the mug moving from 1.5 to 0.3 m, see the report in
-``docs``): depth agrees with OpenGL to ~1e-7 m (OpenGL's float32 depth buffer); OpenGL
-snaps vertices to a sub-pixel grid, so at the cracks of the open YCB scans a pixel centre
-now and then falls through on one side and not on the other: at most 2 pixels per frame
-differ (mask IoU >= 0.98 on masks of 50 pixels). Against ``mj_multiRay`` on every pixel the
-result is the same to 1e-9 m and the pixel.
+Tolerances (measured on 200 frames each of the mug and the sugar box moving from 1.5 to
+0.3 m, see ``docs/wrist_camera.md``): depth agrees with OpenGL to ~1e-7 m (OpenGL's float32
+depth buffer); OpenGL snaps vertices to a sub-pixel grid, so at the cracks of the open YCB
+scans a pixel centre now and then falls through on one side and not on the other: at most
+one pixel per frame differed (mask IoU >= 0.98 on masks of 50 pixels); the test allows two.
+Against ``mj_multiRay`` through every pixel the result is the same to 1e-9 m and the pixel.
 """
 
 from __future__ import annotations
@@ -166,3 +166,46 @@ def test_camera_rejects_a_bad_range(world):
     K = PinholeIntrinsics.from_fov(16, 12, 58.0)
     with pytest.raises(ValueError, match="near"):
         RayCastCamera(world.model, K, 0.5, 0.1)
+
+
+def test_every_geom_kind_matches_rays_in_a_synthetic_scene(tmp_path):
+    """A small finite plane, a box, a sphere, a capsule, a cylinder and meshes (one in front,
+    one crossing the camera plane) seen from a free camera: the same as mj_multiRay."""
+    mesh = tmp_path / "ico.stl"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.1).export(mesh)
+    rod = tmp_path / "rod.stl"
+    trimesh.creation.box(extents=[0.04, 0.04, 1.2]).export(rod)
+    spec = mujoco.MjSpec()
+    spec.add_mesh(name="ico", file=str(mesh))
+    spec.add_mesh(name="rod", file=str(rod))
+    wb = spec.worldbody
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.6, 0.4, 0.1])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.05, 0.08], pos=[0.2, 0.1, 0.1], euler=[0.3, 0.2, 0.5])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.07, 0, 0], pos=[-0.2, 0.1, 0.1])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.04, 0.1, 0], pos=[0.0, -0.25, 0.1], euler=[1.2, 0, 0])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.05, 0.06, 0], pos=[-0.3, -0.2, 0.06])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="ico", pos=[0.05, 0.0, 0.25])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="rod", pos=[0.0, 0.3, 0.9], euler=[1.4, 0, 0])
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05, 0.05, 0.05], pos=[0.3, -0.3, 0.05], rgba=[1, 1, 1, 0])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    # Camera 1 m above, looking down and forward (optical frame: z forward, y down).
+    z = np.array([0.0, 0.45, -1.0]) / np.linalg.norm([0.0, 0.45, -1.0])
+    x = np.array([1.0, 0.0, 0.0])
+    T = make_transform(np.stack([x, np.cross(z, x), z], axis=1), np.array([0.0, -0.35, 1.0]))
+    K = PinholeIntrinsics.from_fov(96, 64, 70.0)
+    cam = RayCastCamera(model, K, 0.05, 3.0)
+    depth, geom = cam.render(data, T)
+    u, v = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    dirs = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    n = len(dirs)
+    gid, dist = np.empty(n, np.int32), np.empty(n)
+    mujoco.mj_multiRay(model, data, T[:3, 3].copy(), np.ascontiguousarray(dirs @ T[:3, :3].T).reshape(-1),
+                       cam.geomgroup, 1, -1, gid, dist, None, n, 100.0)
+    ok = (dist >= 0.05) & (dist <= 3.0)
+    assert np.abs(depth.reshape(-1) - np.where(ok, dist, 0.0)).max() < 1e-9
+    assert np.array_equal(geom.reshape(-1), np.where(ok, gid, -1))
+    seen = set(np.unique(geom)) - {-1}
+    assert seen >= set(range(7)) and 7 not in seen  # every visible geom, never the transparent box
+    assert np.any(geom == -1)  # beyond the finite plane

@@ -64,7 +64,9 @@ def test_same_seed_same_episode(cache, source):
     assert oa == ob and set(a) == set(b)
     for k in a:
         assert np.array_equal(a[k], b[k], equal_nan=True), k
-    assert np.array_equal(ta, tb)
+    # Equal up to floating-point rounding: vectorised sums in numpy and the solvers can
+    # round the last bit differently with the memory alignment of fresh arrays.
+    assert np.abs(ta - tb).max() < 1e-9
     obs_other, _ = env.reset(seed=4)
     assert not np.array_equal(obs_other["object_pose"], a["object_pose"], equal_nan=True)
 
