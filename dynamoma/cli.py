@@ -129,7 +129,7 @@ def _bench_qp(args: argparse.Namespace) -> int:
 def _bench_env(args: argparse.Namespace) -> int:
     from dynamoma.sim.bench import main as bench_main
 
-    return bench_main(steps=args.steps, setting=args.setting, json_path=args.json)
+    return bench_main(steps=args.steps, setting=args.setting, json_path=args.json, detector_period=args.detector_period)
 
 
 def _build_grasps(args: argparse.Namespace) -> int:
@@ -274,9 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     s.set_defaults(func=_benchmark)
 
-    s = sub.add_parser("bench-env", help="environment steps per second with and without the camera")
-    s.add_argument("--steps", type=int, default=300)
-    s.add_argument("--setting", default="lateral")
+    s = sub.add_parser("bench-env", help="wall time of a control step with and without the camera, by component")
+    s.add_argument("--steps", type=int, default=1500, help="timed control steps per grasp source")
+    s.add_argument("--setting", default="frontal")
+    s.add_argument("--detector-period", type=int, help="control steps between detector frames (default: the scenario's)")
     s.add_argument("--json", help="also write the figures to this JSON file")
     s.set_defaults(func=_bench_env)
 

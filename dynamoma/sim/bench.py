@@ -1,7 +1,7 @@
-"""Environment throughput: control steps per second with and without the wrist camera,
-and the wall time of one control step split by component.
+"""Environment throughput: the wall time of one control step (agent + environment), with
+and without the wrist camera, split by component.
 
-    dynamoma bench-env [--steps 300] [--setting lateral] [--json FILE]
+    dynamoma bench-env [--steps 1500] [--setting frontal] [--detector-period N] [--json FILE]
 """
 
 from __future__ import annotations
@@ -11,68 +11,71 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
+
+COMPONENTS = ("agent", "controller", "physics", "render", "perception", "fusion")
 
 
-def measure(grasp_source: str, setting: str, steps: int, seed: int = 0) -> dict[str, float]:
-    """Time ``steps`` control steps (agent + environment step) of the ``kf`` agent,
-    resetting when an episode ends; the resets themselves are not timed (closing, lifting
-    and holding are ordinary steps)."""
+def measure(grasp_source: str, setting: str, steps: int, seed: int = 0, detector_period: int | None = None) -> dict:
+    """Time ``steps`` control steps of the ``kf`` agent (closing, lifting and holding are
+    ordinary steps), starting the next seed when an episode ends; resets are not timed.
+
+    Returns the median, mean and 90th percentile of the whole step (ms) and the mean of
+    each component (ms per step).
+    """
     from dynamoma.agents import make_agent
     from dynamoma.sim.env import DommEnv
+    from dynamoma.sim.scenarios import preset
 
-    env = DommEnv(setting, grasp_source=grasp_source)
+    sc = preset(setting)
+    if detector_period is not None:
+        sc = sc.replace(detector_period=detector_period)
+    env = DommEnv(sc, grasp_source=grasp_source)
     agent = make_agent("kf")
+    episode = 0
     obs, info = env.reset(seed=seed)
     agent.reset()
-    # One warm-up step: GL context, annotation cache, solver set-up.
-    obs, *_, info = env.step(agent.act(obs, info))
-    totals: dict[str, float] = {}
-
-    def collect() -> None:  # the env and its sensing restart their clocks at every reset
-        for k, v in {**env._timing, **env.sensing.timing}.items():
-            totals[k] = totals.get(k, 0.0) + v
-        env._timing = dict.fromkeys(env._timing, 0.0)
-        env.sensing.timing = dict.fromkeys(env.sensing.timing, 0.0)
-
-    collect()
-    totals.clear()
-    agent_time, step_time, done, n_reset = 0.0, 0.0, 0, 0
-    while done < steps:
+    env.step(agent.act(obs, info))  # warm-up: caches, solver set-up
+    obs, info = env.reset(seed=seed)
+    agent.reset()
+    wall, parts = [], dict.fromkeys(COMPONENTS, 0.0)
+    while len(wall) < steps:
+        clocks = {**env._timing, **env.sensing.timing}
         ta = time.perf_counter()
         action = agent.act(obs, info)
         tb = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
-        agent_time += tb - ta
-        step_time += time.perf_counter() - tb
-        done += 1
-        if terminated or truncated:  # resets (new object, annotation loading) are not timed
-            collect()
-            n_reset += 1
-            obs, info = env.reset(seed=seed + n_reset)
+        wall.append(time.perf_counter() - ta)
+        parts["agent"] += tb - ta
+        for k, v in {**env._timing, **env.sensing.timing}.items():
+            parts[k] += v - clocks[k]
+        if terminated or truncated:
+            episode += 1
+            obs, info = env.reset(seed=seed + episode)
             agent.reset()
-            env._timing = dict.fromkeys(env._timing, 0.0)
-            env.sensing.timing = dict.fromkeys(env.sensing.timing, 0.0)
-    collect()
-    wall = agent_time + step_time
     env.close()
-    out = {"steps_per_s": done / wall, "ms_per_step": 1000 * wall / done, "agent_ms": 1000 * agent_time / done}
-    out.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
-    out["episodes_reset"] = n_reset
+    w = 1000.0 * np.array(wall)
+    out = {"median_ms": float(np.median(w)), "mean_ms": float(w.mean()), "p90_ms": float(np.percentile(w, 90)),
+           "steps_per_s": float(1000.0 / w.mean()), "episodes": episode + 1}
+    out.update({f"{k}_ms": 1000.0 * v / len(w) for k, v in parts.items()})
     return out
 
 
-def main(steps: int = 300, setting: str = "lateral", json_path: str | None = None) -> int:
+def main(steps: int = 1500, setting: str = "frontal", json_path: str | None = None,
+         detector_period: int | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    results = {src: measure(src, setting, steps) for src in ("annotations", "camera")}
-    print(f"DOMM env, setting {setting}, {steps} control steps each (kf agent), this machine:")
-    print(f"{'grasp source':<14s} {'steps/s':>8s} {'ms/step':>8s} | per step (ms): "
-          f"{'agent':>6s} {'QP':>6s} {'physics':>8s} {'render':>7s} {'detect':>7s} {'fusion':>7s}")
+    results = {src: measure(src, setting, steps, detector_period=detector_period) for src in ("annotations", "camera")}
+    period = "the scenario's" if detector_period is None else str(detector_period)
+    print(f"DOMM env, setting {setting}, {steps} control steps per source (kf agent, detector period {period}), "
+          "this machine, one process:")
+    print(f"{'grasp source':<13s} {'median':>7s} {'mean':>6s} {'p90':>6s} ms/step | mean ms: "
+          + " ".join(f"{c[:8]:>8s}" for c in COMPONENTS))
     for src, r in results.items():
-        print(f"{src:<14s} {r['steps_per_s']:8.1f} {r['ms_per_step']:8.2f} | {'':14s}{r['agent_ms']:6.2f} "
-              f"{r['controller_ms']:6.2f} {r['physics_ms']:8.2f} {r['render_ms']:7.2f} {r['perception_ms']:7.2f} "
-              f"{r['fusion_ms']:7.2f}")
-    print("QP: whole-body controller step; the remainder of ms/step is observation assembly and bookkeeping.")
+        print(f"{src:<13s} {r['median_ms']:7.2f} {r['mean_ms']:6.2f} {r['p90_ms']:6.2f}         | {'':9s}"
+              + " ".join(f"{r[c + '_ms']:8.2f}" for c in COMPONENTS))
+    print("controller: the whole-body QP; perception: the detector (camera) or the annotation proposals.")
     if json_path:
-        Path(json_path).write_text(json.dumps({"setting": setting, "steps": steps, "results": results}, indent=1))
+        Path(json_path).write_text(json.dumps({"setting": setting, "steps": steps, "detector_period": detector_period,
+                                               "results": results}, indent=1))
         print(f"wrote {json_path}")
     return 0

@@ -106,6 +106,7 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "mask_erosion_px": (0, 10),
     "frame_dropout": (0.0, 1.0),
     "min_visible_pixels": (1, 2048 * 2048),
+    "detector_period": (1, 50),
     "seed": (0, 2**63 - 1),
 }
 _POSITIVE = {"sway_ramp_time", "blend_acceleration", "blend_jerk", "standoff_deceleration", "control_dt",
@@ -172,7 +173,8 @@ class Scenario:
     (m) on the annotation-mode grasp candidates, ``mask_erosion_px`` (px) eroded off the
     target mask, ``frame_dropout`` (probability that a wrist frame is lost),
     ``min_visible_pixels`` (target pixels needed to count the object as seen in camera
-    mode).
+    mode), ``detector_period`` (control steps from one grasp-detector frame to the next;
+    the wrist camera and the object pose are observed every step).
 
     ``name`` defaults to the setting's name.
     """
@@ -221,6 +223,7 @@ class Scenario:
     mask_erosion_px: int = 0
     frame_dropout: float = 0.0
     min_visible_pixels: int = 20
+    detector_period: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:

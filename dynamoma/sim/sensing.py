@@ -12,7 +12,10 @@ The robot sees the object only through its wrist camera, and only while it is vi
   side, with ``scenario.candidate_position_noise`` (m) of position noise.
 
 A whole wrist frame is lost with probability ``scenario.frame_dropout`` (nothing is seen
-that step). While the object is visible its pose is observed with the scenario's pose
+that step). The grasp detector (or the annotation proposals) and the fusion run every
+``scenario.detector_period`` control steps; in between, the last candidates and fused
+grasps (``g_cur``, ``grasp_features``) are carried rigidly along the observed object pose,
+as a robot would between two frames of a slower detector. While the object is visible its pose is observed with the scenario's pose
 noise (``obs_position_noise`` m, ``obs_rotation_noise_deg`` deg, per frame, independent);
 otherwise ``object_pose`` and ``object_position`` hold the **last observed value** and
 ``object_age`` says how old it is (s); before the first sighting they are NaN and the age
@@ -28,7 +31,7 @@ import numpy as np
 from scipy.ndimage import binary_erosion
 
 from dynamoma.kinematics.robot import RobotModel
-from dynamoma.kinematics.rotations import make_transform, matrix_to_pose9, so3_exp
+from dynamoma.kinematics.rotations import invert_transform, make_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
 from dynamoma.perception.detector import GraspDetector
 from dynamoma.perception.fusion import FusionConfig, GraspFusion
 from dynamoma.perception.grasps import GraspSet
@@ -76,6 +79,8 @@ class Sensing:
         self.fusion = GraspFusion(self.fusion_config)
         self._last_pose = np.full((4, 4), np.nan)
         self._last_seen = -np.inf
+        self._step = 0
+        self._latest: tuple | None = None  # the last detector frame: grasps, fused output, pose
         self.timing = dict.fromkeys(self.timing, 0.0)
 
     # ------------------------------------------------------------------ per step
@@ -86,24 +91,34 @@ class Sensing:
         T_cam = robot.pose(robot.frames.camera, q)
         T_tcp = robot.pose(robot.frames.tcp)
         frame_ok = not (sc.frame_dropout > 0 and self._rng.random() < sc.frame_dropout)
+        detect = self._step % sc.detector_period == 0
+        self._step += 1
         extra: dict[str, np.ndarray] = {}
         if self.grasp_source == "camera":
-            grasps, visible, extra = self._camera(world, T_cam, frame_ok)
+            grasps, visible, extra = self._camera(world, T_cam, frame_ok, detect)
         else:
-            grasps, visible = self._annotation_candidates(world, T_cam, frame_ok)
-        T_obj = None
+            grasps, visible = self._annotation_candidates(world, T_cam, frame_ok, detect)
         if visible:
             T_true = world.object_pose()
             R = so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3)) @ T_true[:3, :3]
             T_obj = make_transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3))
             self._last_pose, self._last_seen = T_obj, world.time
-        t0 = time.perf_counter()
-        # Without a fresh pose the fusion keeps moving its grasps with the last one.
-        fused = self.fusion.update(grasps if visible else None, T_world_object=T_obj)
-        self.timing["fusion"] += time.perf_counter() - t0
+        if detect or self._latest is None:
+            t0 = time.perf_counter()
+            # The fused grasps live on the newest observed pose (fresh or not), the one the
+            # observation reports, so that an agent can take them into the object's frame.
+            T_ref = self._last_pose if np.isfinite(self._last_pose).all() else None
+            if not visible:
+                grasps = GraspSet.empty()
+            fused = self.fusion.update(grasps if len(grasps) else None, T_world_object=T_ref)
+            self.timing["fusion"] += time.perf_counter() - t0
+            self._latest = (grasps, fused, T_ref)
+            g_cur, features = fused.g_cur_pose9, fused.features
+        else:
+            grasps, fused, g_cur, features = self._carried()
         cands = np.zeros((MAX_CANDIDATES, 10))
         cmask = np.zeros(MAX_CANDIDATES, np.int8)
-        k = min(len(grasps), MAX_CANDIDATES) if visible else 0
+        k = min(len(grasps), MAX_CANDIDATES)
         if k:
             order = np.argsort(-grasps.scores)[:k]
             cands[:k, :9] = matrix_to_pose9(grasps.transforms[order])
@@ -122,17 +137,36 @@ class Sensing:
             "frame_valid": np.array([frame_ok], np.int8),
             "candidates": cands,
             "candidates_mask": cmask,
-            "g_cur": fused.g_cur_pose9 if fused.valid else np.zeros(9),
+            "g_cur": g_cur if fused.valid else np.zeros(9),
             "g_cur_valid": np.array([fused.valid], np.int8),
-            "grasp_features": fused.features,
+            "grasp_features": features,
             "grasp_features_mask": fused.mask.astype(np.int8),
             "time": np.array([world.time]),
         }
         obs.update(extra)
         return obs
 
+    def _carried(self):
+        """The latest detector frame's candidates and fused output, moved rigidly from the
+        object pose they were made on to the newest observed one."""
+        grasps, fused, T_then = self._latest
+        g_cur, features = fused.g_cur_pose9, fused.features
+        if T_then is None:
+            return grasps, fused, g_cur, features
+        M = self._last_pose @ invert_transform(T_then)
+        if len(grasps):
+            grasps = GraspSet(M @ grasps.transforms, grasps.scores, grasps.widths)
+        if fused.valid:
+            g_cur = matrix_to_pose9(M @ pose9_to_matrix(g_cur))
+        features = features.copy()
+        rows = fused.mask.astype(bool)
+        if rows.any():
+            T = pose9_to_matrix(features[rows, :9])
+            features[rows, :9] = matrix_to_pose9(M @ T)
+        return grasps, fused, g_cur, features
+
     # ------------------------------------------------------------------ sources
-    def _camera(self, world: World, T_cam: np.ndarray, frame_ok: bool):
+    def _camera(self, world: World, T_cam: np.ndarray, frame_ok: bool, detect: bool):
         sc = self.scenario
         H, W = sc.camera_height, sc.camera_width
         if not frame_ok:
@@ -145,13 +179,13 @@ class Sensing:
             mask = binary_erosion(mask, iterations=sc.mask_erosion_px)
         visible = int(mask.sum()) >= sc.min_visible_pixels
         grasps = GraspSet.empty()
-        if visible:
+        if visible and detect:
             grasps = self._detector.detect_depth(frame.depth, self.intrinsics, mask, T_world_camera=T_cam)
         self.timing["render"] += t1 - t0
         self.timing["perception"] += time.perf_counter() - t1
         return grasps, visible, {"depth": frame.depth, "mask": mask.astype(np.int8)}
 
-    def _annotation_candidates(self, world: World, T_cam: np.ndarray, frame_ok: bool):
+    def _annotation_candidates(self, world: World, T_cam: np.ndarray, frame_ok: bool, detect: bool):
         """Annotated grasps as a detector on this view would give them: approaching from
         the camera's side, ranked by score x alignment of the approach axis with the line
         of sight, the best ``MAX_CANDIDATES`` with position noise."""
@@ -161,7 +195,7 @@ class Sensing:
         cam = self.robot.camera
         visible = gaze_success(T_cam, world.object_points(50), cam, cam.far, ANNOTATION_MIN_FRACTION)
         ann = self._annotations(self.object_name)
-        if not visible or len(ann) == 0:
+        if not visible or not detect or len(ann) == 0:
             self.timing["perception"] += time.perf_counter() - t0
             return GraspSet.empty(), visible
         T = world.object_pose() @ ann.transforms

@@ -98,7 +98,8 @@ def test_agents_need_no_info(cache):
     env = DommEnv(sc, grasp_source="annotations", cache_dir=cache)
     for name in sorted(set(AGENTS) - {"oracle", "dynamoma"}) + ["dynamoma"]:
         (r1, t1), (r2, t2) = (_run(env, make_agent(name), seed=1, use_info=u) for u in (True, False))
-        assert np.array_equal(t1, t2) and r1.outcome == r2.outcome, name
+        # equal up to rounding (torch and numpy may round the last bit differently)
+        assert np.abs(t1 - t2).max() < 1e-6 and r1.outcome == r2.outcome, name
     with pytest.raises(ValueError, match="info"):
         _run(env, make_agent("oracle"), seed=1, use_info=False)
 
@@ -163,3 +164,21 @@ def test_bad_input(cache):
     assert Action(np.eye(4), gripper=np.float32(0.05), close=np.bool_(True)).close is True
     with pytest.raises(ValueError, match="unknown controller"):
         make_agent("telepathy")
+
+
+def test_a_slower_detector_carries_its_grasps_along_the_observed_pose(cache):
+    from dynamoma.kinematics.rotations import invert_transform, pose9_to_matrix
+
+    sc = preset("frontal").replace(objects=OBJECTS[1:], start_distance=(1.4, 1.5), detector_period=3)
+    env = DommEnv(sc, grasp_source="annotations", cache_dir=cache)
+    obs, info = env.reset(seed=0)
+    rel, carried = [], 0
+    for k in range(60):
+        obs, *_, info = env.step({"tcp_target": _hold_pose(env)})
+        if obs["g_cur_valid"][0] and obs["object_visible"][0]:
+            g_obj = invert_transform(obs["object_pose"]) @ pose9_to_matrix(obs["g_cur"])
+            if (k + 1) % 3 and rel:  # between detector frames: fixed on the object
+                assert np.allclose(g_obj, rel[-1], atol=1e-9)
+                carried += 1
+            rel.append(g_obj)
+    assert carried >= 10
