@@ -18,11 +18,16 @@ grasp:
    ``oracle``: the true future, ``g_cur`` carried along the object's true motion), blend
    it into the anticipation-guided target ``g*`` (paper eqs. alpha, future weights,
    target), and track ``g*`` backed off along its approach axis by ``alpha`` times the
-   stand-off, so the gripper arrives along its approach axis.
+   stand-off, so the gripper arrives along its approach axis. Inside ``d_near`` the lead
+   of ``g*`` over ``g_cur`` fades out with the distance, so the tcp meets the grasp itself
+   moving with it (the prediction acts through the feed-forward velocity and the close
+   rule): the close rule asks the tcp, moved by its velocity, to be on the grasp when the
+   fingers meet it, which a tcp kept ahead of the grasp never is.
 4. Close with the shared :class:`CloseRule`: from where the agent's own prediction puts
    the grasp when the fingers meet it, not from where it is now.
 5. While the fingers close, keep tracking; once they have stopped, lift if they hold
-   something (the opening stayed above ``empty_opening``), else reopen and try again.
+   something (the opening stayed above ``empty_opening``), else reopen and try again; also
+   reopen if the fingers close on nothing during the lift.
 
 None of this imports MuJoCo: the same agents drive a real robot given the same observation.
 """
@@ -178,8 +183,10 @@ class GraspAgent:
     ends if the tcp falls back beyond twice that distance. After the close the fingers
     are given ``settle_time`` s to stop; an opening below ``empty_opening`` m means they
     closed on nothing: reopen for ``reopen_time`` s and try again. A held object is lifted
-    by ``lift_height`` m; if, ``lift_check`` s into the lift, the object is seen more than
-    ``lift_lost_distance`` m from the tcp (its mesh origin), it was not gripped: reopen.
+    by ``lift_height`` m; if the opening falls below ``empty_opening`` during the lift, or,
+    ``lift_check`` s into it, the object is seen more than ``lift_lost_distance`` m from
+    the tcp (its mesh origin), it was not gripped: reopen. ``lead_fade``: the lead of the
+    anticipation target fades out inside ``d_near`` (see the module docstring).
     """
 
     name = "base"
@@ -204,6 +211,7 @@ class GraspAgent:
         search_rate: float = 1.0,
         search_period: float = 8.0,
         velocity_filter: float = 0.1,
+        lead_fade: bool = True,
     ) -> None:
         self.horizon, self.dt, self.standoff, self.memory = horizon, dt, standoff, memory
         self.gaze_release, self.commit_distance = gaze_release, commit_distance
@@ -213,6 +221,7 @@ class GraspAgent:
         self.lift_height, self.search_rate = lift_height, search_rate
         self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance
         self.velocity_filter, self.search_period = velocity_filter, search_period
+        self.lead_fade = lead_fade
         self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
         GraspAgent.reset(self)  # subclasses set up their own state after this
@@ -310,8 +319,15 @@ class GraspAgent:
         self._history.append((t, g_cur))
         traj = self.future(obs, info)
         g_star, alpha = anticipation_target(T_tcp[:3, 3], g_cur, traj, self.anticipation)
+        if self.lead_fade:
+            # Inside d_near the lead of g* (about 0.15 s of the grasp's motion) fades out
+            # with the distance: the tcp meets the grasp itself, moving with it, so that
+            # the fingers close on it rather than on where it will be.
+            d = float(np.linalg.norm(T_tcp[:3, 3] - g_cur[:3]))
+            s = float(np.clip(d / self.anticipation.d_near, 0.0, 1.0)) if self.anticipation.d_near > 0 else 1.0
+            g_star = g_cur + s * (g_star - g_cur)
         T_star = pose9_to_matrix(g_star)
-        # Feed-forward: the target's velocity, from the first predicted step.
+        # Feed-forward: the grasp's velocity, from the first predicted step.
         twist = np.zeros(6)
         twist[:3] = (1.0 - alpha) * (traj[0, :3] - g_cur[:3]) / self.dt
         target = T_star.copy()
@@ -342,8 +358,12 @@ class GraspAgent:
                 self._lift_target = T_tcp.copy()
                 self._lift_target[2, 3] += self.lift_height
             return {"tcp_target": target, "tcp_twist": twist, "close": True}
-        # Lift: straight up from where the grip was made, base stopped. An object that is
-        # seen staying behind was not gripped: reopen and try again.
+        # Lift: straight up from where the grip was made, base stopped. Fingers that
+        # close on nothing, or an object seen staying behind, mean no grip: reopen and
+        # try again.
+        if self._openings[-1] < self.empty_opening:
+            self._set_phase("reopen", t)
+            return {"tcp_target": T_tcp, "base_command": np.zeros(2), "close": False}
         if (T_obj is not None and bool(obs["object_visible"][0]) and t - self._phase_since >= self.lift_check
                 and np.linalg.norm(T_obj[:3, 3] - T_tcp[:3, 3]) > self.lift_lost_distance):
             self._set_phase("reopen", t)

@@ -30,13 +30,21 @@ _OPTICAL_TO_MUJOCO_CAM = np.array([0.0, 1.0, 0.0, 0.0])  # wxyz
 
 @dataclass(frozen=True)
 class ActuatorGains:
-    """Servo gains of the simulated arm and gripper (N m/rad, N m s/rad, N/m, N s/m, N)."""
+    """Servo gains of the simulated arm and gripper (N m/rad, N m s/rad, N/m, N s/m, N, kg).
+
+    Each finger is a position servo whose force saturates at ``gripper_force``: stiff
+    enough (``gripper_kp``) to reach that force 6 mm past the contact, so that it squeezes
+    thin and wide objects alike with the set force, as a real parallel gripper does
+    (a Robotiq 2F-85 grips with 20-235 N). ``gripper_armature`` is the reflected inertia of
+    each finger's drive.
+    """
 
     arm_kp: float = 3000.0
     arm_kv: float = 150.0
-    gripper_kp: float = 800.0
-    gripper_kv: float = 20.0
+    gripper_kp: float = 10000.0
+    gripper_kv: float = 100.0
     gripper_force: float = 60.0  # N per finger
+    gripper_armature: float = 0.1
 
 
 def _urdf_for_mujoco(robot: RobotModel) -> str:
@@ -112,6 +120,7 @@ def robot_spec(robot: RobotModel, gains: ActuatorGains = ActuatorGains()) -> muj
         )
     finger_max = robot.gripper_max / max(len(robot.gripper_joints), 1)
     for name in robot.gripper_joints:
+        spec.joint(name).armature = gains.gripper_armature
         spec.add_actuator(
             name=f"act_{name}",
             target=name,

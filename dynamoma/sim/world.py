@@ -7,14 +7,18 @@ Actuation, per control step of ``dt`` seconds split into physics sub-steps:
   (the controller already keeps ``v``, ``omega`` and wheel speeds within limits);
 * arm: position servos (with gravity compensation of the links) tracking the integral of
   the commanded joint velocities, clipped to the joint limits;
-* gripper: one force-limited position servo per finger; the commanded opening is
-  approached at most at ``HandConfig.gripper_speed`` (m/s), as a real gripper closes.
+* gripper: one force-limited position servo per finger (saturating at the set force a few
+  mm past the contact, see :class:`ActuatorGains`); the commanded opening is approached at
+  most at ``HandConfig.gripper_speed`` (m/s), as a real gripper closes. Pad contacts are
+  set by :class:`HandConfig` (friction, stiffness, elliptic friction cones).
 
 The object is a free body held by a *hand*: a mocap body that follows the
 :class:`ObjectMotion` and a stiff but compliant weld between the two (time constant
 ``HandConfig.hold_timeconst``; the object lags the motion by about ``2 * timeconst * speed``,
-0.6 cm at 0.6 m/s). The hand lets go on a *stable grip* only: both fingers pressing on the
-object with at least ``grip_force`` N each for ``grip_time`` s without a break. From then on
+0.6 cm at 0.6 m/s). The hand lets go on a *stable grip* only: both fingers squeezing the
+object toward each other with at least ``grip_force`` N each for ``grip_time`` s without a
+break, the gripper within its stroke (an object pushed against a fingertip or the back of
+a finger, or forced between open fingers past their stops, is no grip). From then on
 the object moves under physics and contacts alone; a gripper that bumps the object before
 that is resisted by the hand, as a person holding it would. :meth:`World.release_object`
 lets go by hand (tests, scripted drops).
@@ -47,21 +51,35 @@ DEPTH_METHODS = ("raycast", "egl")
 
 @dataclass(frozen=True)
 class HandConfig:
-    """How the object is held before the grasp and let go on a stable grip.
+    """How the object is held before the grasp and let go on a stable grip, and how the
+    gripper's pads touch it.
 
     ``hold_timeconst`` (s): weld stiffness (MuJoCo ``solref`` time constant, at least two
-    physics steps); ``grip_force`` (N): normal force each finger must exert on the object;
-    ``grip_time`` (s): how long both must without a break; ``gripper_speed`` (m/s): the
-    fastest rate of change of the gripper opening (0.085 m closes in 0.43 s at 0.2).
+    physics steps); ``grip_force`` (N): how hard each finger must squeeze the object toward
+    the other (see :meth:`World.squeeze_forces`); ``grip_time`` (s): how long both must
+    without a break; ``gripper_speed`` (m/s): the fastest rate of change of the gripper
+    opening (0.085 m closes in 0.43 s at 0.2, the fast end of real parallel grippers).
+
+    Pad contacts (finger against object; the pads' parameters take precedence over the
+    object's): ``pad_friction``, the sliding friction of rubber pads (torsional 0.02 m,
+    condim 4); ``pad_timeconst`` (s), the contact's ``solref`` time constant (MuJoCo's
+    default 0.02 s lets a light object squeezed at 60 N sink centimetres into the pads);
+    ``impratio``, MuJoCo's ratio of frictional to normal constraint impedance, with
+    elliptic friction cones (the setting MuJoCo recommends against slip in grasps: with
+    pyramidal cones and impratio 1 a squeezed object creeps out of the fingers).
     """
 
     hold_timeconst: float = 0.005
     grip_force: float = 5.0
     grip_time: float = 0.1
     gripper_speed: float = 0.2
+    pad_friction: float = 1.2
+    pad_timeconst: float = 0.01
+    impratio: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("hold_timeconst", "grip_force", "grip_time", "gripper_speed"):
+        for name in ("hold_timeconst", "grip_force", "grip_time", "gripper_speed", "pad_friction", "pad_timeconst",
+                     "impratio"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"HandConfig.{name} must be a positive finite number, got {v!r}")
@@ -110,9 +128,20 @@ class World:
         spec = build_scene(robot, gains)
         self._kv_over_kp = gains.arm_kv / gains.arm_kp
         spec.option.timestep = physics_dt
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spec.option.impratio = hand.impratio
         for body in spec.bodies:  # the robot's links: compensate gravity as a real arm does
             if body.name != "world":
                 body.gravcomp = 1.0
+        if hand.pad_timeconst < 2 * physics_dt:
+            raise ValueError(f"pad_timeconst {hand.pad_timeconst} s is below two physics steps ({2 * physics_dt} s)")
+        for finger in ("left_finger", "right_finger"):  # the pads (collision geoms)
+            for g in spec.body(finger).geoms:
+                if g.contype or g.conaffinity:
+                    g.friction = [hand.pad_friction, 0.02, 0.001]
+                    g.solref = [hand.pad_timeconst, 1.0]
+                    g.condim = 4
+                    g.priority = 1
         spec.add_mesh(name="object_mesh", file=str(path))
         body = spec.worldbody.add_body(name=OBJECT_BODY, pos=[3.0, 0.0, 1.0])
         body.add_freejoint(name="object_free")
@@ -148,6 +177,7 @@ class World:
         self._hand_mocap = m.body_mocapid[m.body(HAND_BODY).id]
         self._hold_eq = m.equality("hand_hold").id
         self._finger_bodies = tuple(m.body(b).id for b in ("left_finger", "right_finger"))
+        self._finger_joints = tuple(m.joint(j).id for j in robot.gripper_joints)
         self._cam = m.camera(CAMERA_NAME).id
         self._renderer = None
         self._render_size = render_size or (robot.camera.width, robot.camera.height)
@@ -250,10 +280,42 @@ class World:
         """How many of the two fingers touch the object now."""
         return int(np.count_nonzero(self.finger_forces() > 0.0))
 
+    def squeeze_forces(self) -> np.ndarray:
+        """How hard each finger (left, right) squeezes the object toward the other finger
+        now (N): the component of the finger's contact force on the object along the
+        finger's closing direction. A finger that touches the object with its tip or the
+        back of its pad squeezes nothing."""
+        out = np.zeros(2)
+        f6 = np.zeros(6)
+        m, d = self.model, self.data
+        closing = [-d.xaxis[j] for j in self._finger_joints]  # joints open along +axis
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 == self._obj_geom:
+                other, sign = m.geom_bodyid[c.geom2], -1.0  # the frame's normal points geom1 -> geom2
+            elif c.geom2 == self._obj_geom:
+                other, sign = m.geom_bodyid[c.geom1], 1.0
+            else:
+                continue
+            for k, b in enumerate(self._finger_bodies):
+                if other == b:
+                    mujoco.mj_contactForce(m, d, i, f6)
+                    force_on_object = sign * (c.frame.reshape(3, 3).T @ f6[:3])
+                    out[k] += float(force_on_object @ closing[k])
+        return np.maximum(out, 0.0)
+
+    def gripping(self) -> bool:
+        """A two-finger grip now: both fingers squeeze the object toward each other with
+        at least ``HandConfig.grip_force`` N, the gripper within its stroke (an object
+        forced between open fingers, spreading them past their stops, is no grip)."""
+        if self.q()[-1] > self.robot.gripper_max + 1e-3:
+            return False
+        return bool((self.squeeze_forces() >= self.hand.grip_force).all())
+
     def _update_grip(self) -> None:
-        """Let go once both fingers have pressed on the object for ``grip_time`` s
+        """Let go once both fingers have squeezed the object for ``grip_time`` s
         (checked at the end of each control step)."""
-        if (self.finger_forces() >= self.hand.grip_force).all():
+        if self.gripping():
             if self._grip_since is None:
                 self._grip_since = self.time
             if self.time - self._grip_since >= self.hand.grip_time - 1e-9:

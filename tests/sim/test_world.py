@@ -106,3 +106,52 @@ def test_the_hand_lets_go_only_on_a_stable_two_finger_grip(robot, world):
     assert world.object_pose()[2, 3] > z0 + 0.05 and world.finger_contacts() == 2
     with pytest.raises(ValueError, match="finite"):
         world.step(np.zeros(robot.nu), float("nan"), 0.02)
+
+
+def _box_world(robot, tmp_path, extents):
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box(extents=extents).export(mesh)
+    return World(robot, mesh)
+
+
+def test_a_thin_object_is_squeezed_with_the_set_force_and_lifted(robot, tmp_path):
+    # 12 mm across the fingers: a proportional servo would press it with a few N only.
+    w = _box_world(robot, tmp_path, [0.06, 0.012, 0.08])
+    q0 = robot.ready()
+    still = dataclasses.replace(_still(sample_motion(preset("frontal"), np.random.default_rng(0)), robot.pose("tcp", q0)[:3, 3]),
+                                R0=np.eye(3))
+    w.reset(q0, still)
+    for _ in range(30):
+        w.step(np.zeros(robot.nu), 0.0, 0.02)
+    assert not w.held and (w.squeeze_forces() > 30.0).all()
+    u = np.zeros(robot.nu)
+    u[3] = -0.3
+    z0 = w.object_pose()[2, 3]
+    for _ in range(40):
+        w.step(u, 0.0, 0.02)
+    assert w.object_pose()[2, 3] > z0 + 0.05 and w.finger_contacts() == 2
+    w.close()
+
+
+def test_pressing_on_the_fingers_without_squeezing_is_no_grip(robot, tmp_path):
+    q0 = robot.ready()
+    T = robot.pose("tcp", q0)
+    motion = sample_motion(preset("frontal"), np.random.default_rng(0))
+    # Wider than the open gripper: the hand forces it between the fingers, past their stops.
+    w = _box_world(robot, tmp_path, [0.06, 0.10, 0.06])
+    w.reset(q0, dataclasses.replace(_still(motion, T[:3, 3]), R0=np.eye(3)))
+    for _ in range(20):
+        w.step(np.zeros(robot.nu), robot.gripper_max, 0.02)
+    assert (w.finger_forces() > w.hand.grip_force).all() and w.q()[-1] > robot.gripper_max
+    assert w.held and not w.gripping()
+    w.close()
+    # Held against the tips of the closed fingers (along the approach axis, +x here).
+    w = _box_world(robot, tmp_path, [0.04, 0.06, 0.06])
+    q1 = q0.copy()
+    q1[-1] = 0.0
+    w.reset(q1, dataclasses.replace(_still(motion, T[:3, 3] + [0.034, 0.0, 0.0]), R0=np.eye(3)))
+    for _ in range(20):
+        w.step(np.zeros(robot.nu), 0.0, 0.02)
+    assert (w.finger_forces() > w.hand.grip_force).all()
+    assert w.held and not w.gripping() and w.squeeze_forces().min() < w.hand.grip_force
+    w.close()

@@ -1,0 +1,62 @@
+"""The hand-written agents' final approach and lift, on synthetic observations."""
+
+import numpy as np
+
+from dynamoma.agents.model_based import GraspAgent
+from dynamoma.control.anticipation import anticipation_target
+from dynamoma.kinematics.rotations import make_transform, matrix_to_pose9, pose9_to_matrix
+
+R_GRASP = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)  # approach along +x
+V = np.array([0.0, 0.3, 0.0])  # the grasp crosses at 0.3 m/s
+
+
+def _agent(**kwargs):
+    agent = GraspAgent(**kwargs)
+    # A perfect constant-velocity prediction of the grasp.
+    agent.future = lambda obs, info: np.stack(
+        [np.r_[agent._history[-1][1][:3] + V * agent.dt * j, agent._history[-1][1][3:]] for j in range(1, agent.horizon + 1)]
+    )
+    return agent
+
+
+def _g(t):
+    return matrix_to_pose9(make_transform(R_GRASP, np.array([1.0, 0.0, 0.8]) + V * t))
+
+
+def test_the_lead_fades_out_so_the_tcp_meets_the_grasp_moving_with_it():
+    t = 1.0
+    g = _g(t)
+    at_grasp = pose9_to_matrix(g)
+    agent = _agent()
+    target, twist, traj, alpha = agent._track({}, None, g, at_grasp, t)
+    assert alpha == 0.0 and np.allclose(target[:3, 3], g[:3], atol=1e-9)  # no lead on the grasp
+    assert np.allclose(twist[:3], V)  # it moves with the grasp
+    # Without the fade the paper's g* leads by about 0.15 s of motion (4.5 cm here).
+    lead, *_ = _agent(lead_fade=False)._track({}, None, g, at_grasp, t)
+    assert 0.03 < np.linalg.norm(lead[:3, 3] - g[:3]) < 0.06
+    # From d_near out, g* as the paper has it (backed off by alpha x standoff).
+    far = make_transform(R_GRASP, g[:3] - np.array([0.3, 0.0, 0.0]))
+    target, _, traj, alpha = agent._track({}, None, g, far, t)
+    g_star, a = anticipation_target(far[:3, 3], g, traj, agent.anticipation)
+    T_star = pose9_to_matrix(g_star)
+    assert a == alpha and np.allclose(target[:3, 3], T_star[:3, 3] - alpha * agent.standoff * T_star[:3, 2])
+
+
+def _obs(t, opening):
+    T_obj = make_transform(np.eye(3), np.array([1.0, 0.0, 0.8]))
+    return {
+        "time": np.array([t]), "q": np.r_[np.zeros(9), opening], "tcp_pose": make_transform(R_GRASP, T_obj[:3, 3]),
+        "object_pose": T_obj, "object_position": T_obj[:3, 3], "object_visible": np.array([1]),
+        "g_cur": matrix_to_pose9(make_transform(R_GRASP, T_obj[:3, 3])), "g_cur_valid": np.array([1]),
+    }
+
+
+def test_fingers_that_close_on_nothing_during_the_lift_reopen():
+    for opening, phase in ((0.03, "lift"), (0.001, "reopen")):
+        agent = GraspAgent()
+        agent.reset()
+        agent.act(_obs(0.0, 0.03))
+        agent._set_phase("lift", 0.0)
+        agent._lift_target = make_transform(R_GRASP, np.array([1.0, 0.0, 0.95]))
+        a = agent.act(_obs(0.02, opening))
+        assert agent.phase == phase and a["close"] == (phase == "lift")
