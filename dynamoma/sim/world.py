@@ -257,23 +257,28 @@ class World:
             self.release_time = self.time
             self.data.eq_active[self._hold_eq] = 0
 
-    def finger_forces(self) -> np.ndarray:
-        """Normal force (N) of each finger (left, right) on the object now."""
-        out = np.zeros(2)
+    def _finger_contacts_forces(self):
+        """Yield ``(finger index, force on the object (3, world, N), normal force (N))`` for
+        every contact between a finger (0 left, 1 right) and the object now."""
         f6 = np.zeros(6)
         m, d = self.model, self.data
         for i in range(d.ncon):
             c = d.contact[i]
             if c.geom1 == self._obj_geom:
-                other = m.geom_bodyid[c.geom2]
+                other, sign = m.geom_bodyid[c.geom2], -1.0  # the frame's normal points geom1 -> geom2
             elif c.geom2 == self._obj_geom:
-                other = m.geom_bodyid[c.geom1]
+                other, sign = m.geom_bodyid[c.geom1], 1.0
             else:
                 continue
-            for k, b in enumerate(self._finger_bodies):
-                if other == b:
-                    mujoco.mj_contactForce(m, d, i, f6)
-                    out[k] += abs(f6[0])
+            if other in self._finger_bodies:
+                mujoco.mj_contactForce(m, d, i, f6)
+                yield self._finger_bodies.index(other), sign * (c.frame.reshape(3, 3).T @ f6[:3]), abs(f6[0])
+
+    def finger_forces(self) -> np.ndarray:
+        """Normal force (N) of each finger (left, right) on the object now."""
+        out = np.zeros(2)
+        for k, _, normal in self._finger_contacts_forces():
+            out[k] += normal
         return out
 
     def finger_contacts(self) -> int:
@@ -286,22 +291,9 @@ class World:
         finger's closing direction. A finger that touches the object with its tip or the
         back of its pad squeezes nothing."""
         out = np.zeros(2)
-        f6 = np.zeros(6)
-        m, d = self.model, self.data
-        closing = [-d.xaxis[j] for j in self._finger_joints]  # joints open along +axis
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.geom1 == self._obj_geom:
-                other, sign = m.geom_bodyid[c.geom2], -1.0  # the frame's normal points geom1 -> geom2
-            elif c.geom2 == self._obj_geom:
-                other, sign = m.geom_bodyid[c.geom1], 1.0
-            else:
-                continue
-            for k, b in enumerate(self._finger_bodies):
-                if other == b:
-                    mujoco.mj_contactForce(m, d, i, f6)
-                    force_on_object = sign * (c.frame.reshape(3, 3).T @ f6[:3])
-                    out[k] += float(force_on_object @ closing[k])
+        closing = [-self.data.xaxis[j] for j in self._finger_joints]  # joints open along +axis
+        for k, f, _ in self._finger_contacts_forces():
+            out[k] += float(f @ closing[k])
         return np.maximum(out, 0.0)
 
     def gripping(self) -> bool:
