@@ -5,15 +5,16 @@ centre direction and a small vertical wander drawn from ``seed``), yawing with t
 that base and arm both move; ``steps`` control steps of 0.02 s from the ready posture.
 Solved by
 
-* ours, ProxQP (default): :class:`~dynamoma.control.WholeBodyController`, default config;
-* ours, OSQP: the same with ``solver.name = "osqp"``;
-* ours, ProxQP + feed-forward: the target's twist passed as ``Targets.tcp_twist``;
+* ours (default config: DAQP when installed, floor rows on):
+  :class:`~dynamoma.control.WholeBodyController`;
+* ours, ProxQP / OSQP: the same with ``solver.name = "proxqp"`` / ``"osqp"``;
+* ours + feed-forward: the default with the target's twist passed as ``Targets.tcp_twist``;
 * placo: ``KinematicsSolver`` on a floating base with two hard no-slip ``WheelTask`` s and a
   hard no-pitch constraint (see :mod:`dynamoma.control.placo_reference`), a soft frame task
   with the same weights, regularisation 1e-5, joint and velocity limits on.
 
-All four run interleaved, step by step, in one process (each with its own robot model),
-so that they share the machine's load. Time per step: ours = ``controller.step`` (forward
+All run interleaved, step by step and in rotating order, in one process (each with its
+own robot model), so that they share the machine's load. Time per step: ours = ``controller.step`` (forward
 kinematics, Jacobians, QP build, solve, limits, diagnostics); placo = setting the target,
 ``update_kinematics`` and ``solve(True)`` (placo integrates inside ``solve``; ours
 integrates outside the timed region, in ``RobotModel.integrate``). Tracking error = tcp
@@ -54,9 +55,10 @@ def run_benchmark(steps: int = 2000, seed: int = 0) -> dict:
         cfg = ControllerConfig.from_dict({"solver": {"name": solver}})
         return {"kind": "ours", "robot": robot, "ctrl": WholeBodyController(robot, cfg), "q": robot.ready(), "ff": feedforward}
 
+    runs["ours"] = ours("ours", "auto", False)
     runs["ours_proxqp"] = ours("ours_proxqp", "proxqp", False)
     runs["ours_osqp"] = ours("ours_osqp", "osqp", False)
-    runs["ours_proxqp_feedforward"] = ours("ours_proxqp_feedforward", "proxqp", True)
+    runs["ours_feedforward"] = ours("ours_feedforward", "auto", True)
     placo_error = None
     try:
         from dynamoma.control.placo_reference import PlacoController
@@ -72,10 +74,12 @@ def run_benchmark(steps: int = 2000, seed: int = 0) -> dict:
         r.update(times=[], solve=[], pos=[], rot=[], lateral=[], failures=0, wheel=[], v=[], omega=[])
 
     perf = time.perf_counter
+    order = list(runs.values())
     for k in range(steps):
         T, tw = path(k * DT)
         Tn, _ = path((k + 1) * DT)
-        for r in runs.values():
+        j = k % len(order)
+        for r in order[j:] + order[:j]:
             robot = r["robot"]
             if r["kind"] == "ours":
                 tg = Targets(tcp=T, tcp_twist=tw if r["ff"] else None)
@@ -142,6 +146,8 @@ def run_benchmark(steps: int = 2000, seed: int = 0) -> dict:
             res["max_wheel_speed_radps"] = float(max(r["wheel"]))
         if r["solve"]:
             res["median_qp_solve_us"] = float(np.median(r["solve"]) * 1e6)
+        if r["kind"] == "ours":
+            res["solver"] = r["ctrl"].solver.name
         out["results"][name] = res
     if "placo" in runs:
         pm = out["results"]["placo"]["median_step_us"]

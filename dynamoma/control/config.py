@@ -22,6 +22,7 @@ __all__ = [
     "PostureConfig",
     "RegularizationConfig",
     "LimitsConfig",
+    "FloorConfig",
     "SmoothingConfig",
     "SolverConfig",
     "ControllerConfig",
@@ -68,6 +69,12 @@ class TcpTaskConfig:
       is above ``orientation_blend[1]`` m (1 below ``orientation_blend[0]``, smooth in
       between): far away, getting there matters more than the tcp's orientation, and the
       base can turn round without the arm winding up to hold it.
+    * ``stall_position`` (m), ``stall_orientation`` (rad), ``stall_speed`` (m/s and rad/s),
+      ``stall_steps``: the target is reported unreachable (``StepInfo.unreachable``) once,
+      for ``stall_steps`` steps in a row, the tcp is farther than ``stall_position`` or
+      ``stall_orientation`` from it while the command closes the task's weighted error
+      ``|W e|`` slower than ``stall_speed`` (m/s-equivalent; first order, relative to the
+      target's own motion when its twist is given).
     """
 
     frame: str | None = None  # None: robot.frames.tcp
@@ -81,9 +88,16 @@ class TcpTaskConfig:
     max_angular_speed: float | None = 2.0
     orientation_far_scale: float = 0.1
     orientation_blend: tuple[float, float] = (0.3, 1.0)
+    stall_position: float = 0.005
+    stall_orientation: float = 0.05
+    stall_speed: float = 0.002
+    stall_steps: int = 10
 
     def __post_init__(self) -> None:
         _check_nonneg(self, "position_weight", "orientation_weight", "lm_damping", "flip_hysteresis")
+        _check_nonneg(self, "stall_position", "stall_orientation", "stall_speed")
+        if not (isinstance(self.stall_steps, int) and self.stall_steps >= 1):
+            raise ValueError("TcpTaskConfig.stall_steps must be an integer >= 1")
         if not 0.0 <= self.orientation_far_scale <= 1.0:
             raise ValueError("TcpTaskConfig.orientation_far_scale must be in [0, 1]")
         b = tuple(float(x) for x in self.orientation_blend)
@@ -232,6 +246,41 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class FloorConfig:
+    """Floor clearance rows (:class:`~dynamoma.control.limits.FloorClearance`): guarded
+    points stay ``margin`` (m) above the floor plane ``z = height`` (world, m).
+
+    * ``frames``: the guarded frames (``None``: tcp, camera, flange, forearm and wrist
+      links, fingers; see ``FloorClearance.default_frames``). Their origins are guarded, so
+      ``margin`` must cover the link's own size round its origin.
+    * ``gain``: fraction of a point's clearance it may close in one step.
+    * ``activation`` (m): rows of points higher than this above ``height + margin`` are
+      left out of the QP (see ``FloorClearance``).
+
+    ``ControllerConfig(floor=None)`` switches the rows off.
+    """
+
+    margin: float = 0.05
+    height: float = 0.0
+    gain: float = 0.5
+    activation: float = 0.15
+    frames: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        _check_nonneg(self, "margin", "activation")
+        _check_gain(self)
+        if not (isinstance(self.gain, (int, float)) and self.gain > 0):
+            raise ValueError("FloorConfig.gain must be in (0, 1]")
+        if not (isinstance(self.height, (int, float)) and math.isfinite(self.height)):
+            raise ValueError("FloorConfig.height must be a finite number")
+        if self.frames is not None:
+            frames = tuple(str(f) for f in self.frames)
+            if not frames:
+                raise ValueError("FloorConfig.frames must name at least one frame (or be None)")
+            object.__setattr__(self, "frames", frames)
+
+
+@dataclass(frozen=True)
 class SmoothingConfig:
     """Jerk-limited (Ruckig) filter of the tcp target: limits of the filtered target's motion.
 
@@ -261,10 +310,13 @@ class SmoothingConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """QP back-end: ``"proxqp"`` (persistent dense ProxQP, default), ``"osqp"`` (persistent
-    OSQP) or any other name in ``qpsolvers.available_solvers`` (rebuilt every step)."""
+    """QP back-end: ``"auto"`` (default: ``"daqp"`` when the ``daqp`` package is installed,
+    else ``"proxqp"``), ``"daqp"`` (persistent DAQP, dual active set), ``"proxqp"``
+    (persistent dense ProxQP), ``"osqp"`` (persistent OSQP) or any other name in
+    ``qpsolvers.available_solvers`` (rebuilt every step). ``eps_abs``: absolute tolerance
+    (DAQP: primal feasibility tolerance); ``max_iter``: iteration limit."""
 
-    name: str = "proxqp"
+    name: str = "auto"
     eps_abs: float = 1e-9
     eps_rel: float = 0.0
     max_iter: int = 1000
@@ -285,7 +337,8 @@ class ControllerConfig:
     """Everything :class:`~dynamoma.control.WholeBodyController` needs, with defaults.
 
     ``dt`` (s) is the control period used when :meth:`step` is not given one; ``smoothing``
-    is ``None`` (off) or a :class:`SmoothingConfig`.
+    is ``None`` (off) or a :class:`SmoothingConfig`; ``floor`` is a :class:`FloorConfig`
+    (on by default) or ``None`` (no floor rows).
     """
 
     dt: float = 0.02
@@ -297,13 +350,14 @@ class ControllerConfig:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     smoothing: SmoothingConfig | None = None
     solver: SolverConfig = field(default_factory=SolverConfig)
+    floor: FloorConfig | None = field(default_factory=FloorConfig)
 
     def __post_init__(self) -> None:
         _check_pos(self, "dt")
         for f in dataclasses.fields(self):
             kind = _SECTIONS.get(f.name)
             val = getattr(self, f.name)
-            if kind is not None and not (isinstance(val, kind) or (f.name == "smoothing" and val is None)):
+            if kind is not None and not (isinstance(val, kind) or (f.name in _OPTIONAL and val is None)):
                 raise ValueError(f"ControllerConfig.{f.name} must be a {kind.__name__}, got {type(val).__name__}")
 
     @classmethod
@@ -311,7 +365,8 @@ class ControllerConfig:
         """Build from a nested mapping, e.g. ``{"tcp": {"gain": 0.5}, "solver": {"name": "osqp"}}``.
 
         Unknown section or field names raise ``ValueError`` naming the close matches.
-        ``"smoothing": {}`` enables the filter with its defaults; ``None`` disables it.
+        ``"smoothing": {}`` enables the filter with its defaults; ``None`` disables it (likewise
+        ``"floor"``, which is on by default).
         """
         if not isinstance(d, Mapping):
             raise ValueError(f"controller config must be a mapping, got {type(d).__name__}")
@@ -323,7 +378,7 @@ class ControllerConfig:
             kind = _SECTIONS.get(key)
             if kind is None:
                 raise ValueError(_unknown("controller config section", key, ["dt", *_SECTIONS]))
-            if key == "smoothing" and val is None:
+            if key in _OPTIONAL and val is None:
                 kwargs[key] = None
                 continue
             if not isinstance(val, Mapping):
@@ -355,4 +410,6 @@ _SECTIONS: dict[str, type] = {
     "limits": LimitsConfig,
     "smoothing": SmoothingConfig,
     "solver": SolverConfig,
+    "floor": FloorConfig,
 }
+_OPTIONAL = ("smoothing", "floor")  # sections that may be None (off)

@@ -6,12 +6,16 @@ sideways in its own frame, by construction. Each step solves::
 
     min_u  sum_i ||W_i (J_i u - r_i)||^2 + sum_j rho_j u_j^2 + mu ||u||^2
     s.t.   lower <= u <= upper          (joint position / velocity, base, acceleration)
-           G u <= h                     (wheel speeds, user rows)
+           G u <= h                     (wheel speeds, floor clearance, user rows)
 
 with ``r_i = -gain_i e_i / dt (+ feed-forward)`` (see :mod:`dynamoma.control.tasks`) and
 ``rho`` the base/arm split of :class:`~dynamoma.control.config.RegularizationConfig`.
 A solver failure returns ``status != "solved"`` and the hold command (all zeros); bad
 input (NaN target, wrong shape, unknown name) raises ``ValueError`` before solving.
+
+The per-step path validates ``q`` and the targets once, reuses preallocated buffers and
+computes the diagnostics that nobody may read (``StepInfo.errors`` and
+``StepInfo.active_limits``) only when they are first read.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import difflib
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -30,13 +34,13 @@ from dynamoma.control.limits import (
     ArmPositionLimit,
     ArmVelocityLimit,
     BaseVelocityLimit,
+    FloorClearance,
     Limit,
     WheelSpeedLimit,
-    intersect_boxes,
 )
 from dynamoma.control.solvers import make_solver
-from dynamoma.control.state import KinematicState
-from dynamoma.control.tasks import BaseCommandTask, GazeTask, PostureTask, Task, TcpPoseTask
+from dynamoma.control.state import KinematicState, PinocchioLayout
+from dynamoma.control.tasks import _EYE3, BaseCommandTask, GazeTask, PostureTask, Task, TcpPoseTask, _det3
 
 __all__ = ["Targets", "Command", "StepInfo", "WholeBodyController"]
 
@@ -47,7 +51,7 @@ def _vec(x: Any, n: int, what: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"{what} must have shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{what} contains NaN or inf: {a}")
     return a
 
@@ -117,15 +121,23 @@ class StepInfo:
     * ``status``: ``"solved"`` or why not (then the command is the hold command).
     * ``errors``: task errors *before* the step: ``tcp_position`` (m), ``tcp_orientation``
       (rad), ``gaze`` (rad), ``posture`` (rad, norm), ``base_command`` (residual of the
-      returned command, m/s and rad/s together).
-    * ``active_limits``: names like ``"arm_position:elbow_joint:upper"`` or
-      ``"wheel_speed:left:upper"`` of the limits at their bound in the solution.
-    * ``solve_time`` (s, QP solve only), ``step_time`` (s, the whole step), ``iterations``.
+      returned command, m/s and rad/s together). Computed when first read.
+    * ``active_limits``: names like ``"arm_position:elbow_joint:upper"``,
+      ``"wheel_speed:left:upper"`` or ``"floor:wrist_1_link"`` of the limits at their
+      bound in the solution. Computed when first read.
+    * ``solve_time`` (s, QP solves only), ``step_time`` (s, the whole step), ``iterations``.
     * ``base_blend``: 0 (arm does the motion) .. 1 (base does the long-range motion).
     * ``flipped``: the symmetric tcp task is tracking the target's 180-degree flip.
     * ``correction``: largest change made to the solver's answer to enforce the limits
-      exactly (solver tolerance; about 1e-9 with ProxQP).
+      exactly (solver tolerance; about 1e-9 with ProxQP, 1e-15 with DAQP).
     * ``tcp_target``: the (smoothed) tcp target actually tracked this step.
+    * ``unreachable``: the tcp target has not been approached for
+      ``TcpTaskConfig.stall_steps`` steps in a row although the tcp is not there (limits,
+      floor or reach stop it); ``errors["tcp_position"]`` / ``["tcp_orientation"]`` are
+      what remains. ``stalled_steps`` counts those steps.
+    * ``relaxed``: limits left out to get a solution, in the documented order
+      (``"acceleration"``, then ``"floor"``); empty normally.
+    * ``retried``: the solver's warm-started solve failed and a cold solve succeeded.
     """
 
     status: str
@@ -139,10 +151,34 @@ class StepInfo:
     flipped: bool = False
     correction: float = 0.0
     tcp_target: np.ndarray | None = None
+    unreachable: bool = False
+    stalled_steps: int = 0
+    relaxed: tuple[str, ...] = ()
+    retried: bool = False
 
     @property
     def ok(self) -> bool:
         return self.status == "solved"
+
+
+def _lazy(name: str) -> property:
+    """A field that may be given as a zero-argument callable, evaluated on first read."""
+    key = "_lazy_" + name
+
+    def get(self):
+        v = self.__dict__[key]
+        if callable(v):
+            v = self.__dict__[key] = v()
+        return v
+
+    def set(self, v) -> None:
+        self.__dict__[key] = v
+
+    return property(get, set)
+
+
+StepInfo.errors = _lazy("errors")  # type: ignore[assignment]
+StepInfo.active_limits = _lazy("active_limits")  # type: ignore[assignment]
 
 
 class WholeBodyController:
@@ -199,6 +235,10 @@ class WholeBodyController:
         ]
         if lim.arm_acceleration is not None or lim.base_acceleration is not None:
             limits.append(AccelerationLimit(nu, lim.base_acceleration, lim.arm_acceleration))
+        if cfg.floor is not None:
+            fl = cfg.floor
+            frames = fl.frames or FloorClearance.default_frames(robot)
+            limits.append(FloorClearance(robot, frames, fl.margin, fl.gain, fl.height, fl.activation, self.tcp_frame))
         self._limits = limits
 
         r = cfg.regularization
@@ -209,6 +249,8 @@ class WholeBodyController:
         q_nom = robot.neutral()
         q_nom[robot.arm_slice] = nominal
         self._tcp_nominal_base = robot.pose(self.tcp_frame, q_nom)[:3, 3].copy()
+        self._tcp_nominal_base_f = tuple(self._tcp_nominal_base.tolist())
+        self._reg_pairs = list(zip(self._reg_near.tolist(), self._reg_far.tolist()))
 
         s = cfg.solver
         self.solver = make_solver(s.name, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter, warm_start=s.warm_start)
@@ -222,8 +264,16 @@ class WholeBodyController:
                 sm.max_angular_velocity, sm.max_angular_acceleration, sm.max_angular_jerk, symmetric=t.symmetric,
             )
         self._prev = np.zeros(nu)
-        self._arm_diag = np.arange(2, nu)
+        self._stalled = 0
         self._wheel_matrix = b.wheel_matrix()
+        # Preallocated per-step buffers and index sets.
+        self._layout = PinocchioLayout(robot)
+        self._H = np.empty((nu, nu))
+        self._g = np.empty(nu)
+        self._diag_flat = np.arange(nu) * (nu + 1)
+        self._arm_flat = np.arange(2, nu) * (nu + 1)
+        self._arm_q = robot.arm_slice
+        self._nq = robot.nq
         self.refresh_limits()
 
     # ------------------------------------------------------------------ configuration
@@ -262,6 +312,12 @@ class WholeBodyController:
         self._static_G = np.vstack(static_G) if static_G else None
         self._static_h = np.concatenate(static_h) if static_h else None
         self._wheel = next((lim for lim in self._limits if isinstance(lim, WheelSpeedLimit)), None)
+        self._wheel_w = None if self._wheel is None else tuple(float(x) for x in self._wheel.W.ravel())
+        # Arm position limits whose bounds() is ArmPositionLimit's own: computed on the arm
+        # block only (same numbers, no concatenation).
+        self._fast_arm = {id(lim) for lim in self._dynamic_boxes if type(lim).bounds is ArmPositionLimit.bounds}
+        self._relaxable = [isinstance(lim, FloorClearance) for lim in self._dynamic_ineq]
+        self._rows_cache: tuple | None = None  # (parts, G, h) of the last step
 
     def task(self, name: str) -> Task:
         """The task called ``name`` (``ValueError`` naming the known ones otherwise)."""
@@ -305,37 +361,53 @@ class WholeBodyController:
         self.refresh_limits()
 
     def reset(self, command: np.ndarray | None = None) -> None:
-        """Forget the previous command (acceleration limits), the smoother and the solver's
-        warm start; ``command`` sets the 'previous command' (zeros by default)."""
+        """Forget the previous command (acceleration limits), the smoother, the solver's
+        warm start and the unreachable-target count; ``command`` sets the 'previous
+        command' (zeros by default)."""
         self._prev = np.zeros(self.robot.nu) if command is None else self.robot.check_u(command).copy()
+        self._stalled = 0
         self.tasks["tcp"].reset()
         if self.smoother is not None:
             self.smoother.reset()
         self.solver.reset()
 
     # ------------------------------------------------------------------ the step
-    def _check_targets(self, tg: Targets) -> None:
+    def _check_q(self, q) -> np.ndarray:
+        a = np.asarray(q, dtype=float)
+        if a.shape != (self._nq,):
+            raise ValueError(f"configuration q must have shape ({self._nq},), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"configuration q contains NaN or inf: {a}")
+        return a
+
+    def _check_targets(self, tg: Targets):
+        """Validated ``(tcp, tcp_twist, gaze_point, gaze_velocity, base_command, posture)``
+        (each ``None`` when not given); raises ``ValueError`` before anything changes."""
+        T = tw = gp = gv = bc = pos = None
         if tg.tcp is not None:
             T = np.asarray(tg.tcp, dtype=float)
             if T.shape != (4, 4):
                 raise ValueError(f"tcp target must be a 4x4 pose, got shape {T.shape}")
             if not np.isfinite(T).all():
                 raise ValueError("tcp target contains NaN or inf")
-            self.tasks["tcp"].set_target(T)  # validates the rotation block
+            R = T[:3, :3]
+            if np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0:
+                raise ValueError("tcp target pose: the rotation block is not a rotation matrix")
         elif tg.tcp_twist is not None:
             raise ValueError("tcp_twist given without a tcp target")
         if tg.tcp_twist is not None:
-            _vec(tg.tcp_twist, 6, "tcp_twist")
+            tw = _vec(tg.tcp_twist, 6, "tcp_twist")
         if tg.gaze_point is not None:
-            _vec(tg.gaze_point, 3, "gaze_point")
+            gp = _vec(tg.gaze_point, 3, "gaze_point")
         elif tg.gaze_velocity is not None:
             raise ValueError("gaze_velocity given without a gaze_point")
         if tg.gaze_velocity is not None:
-            _vec(tg.gaze_velocity, 3, "gaze_velocity")
+            gv = _vec(tg.gaze_velocity, 3, "gaze_velocity")
         if tg.base_command is not None:
-            _vec(tg.base_command, 2, "base_command")
+            bc = _vec(tg.base_command, 2, "base_command")
         if tg.posture is not None:
-            _vec(tg.posture, self.robot.n_arm, "posture")
+            pos = _vec(tg.posture, self.robot.n_arm, "posture")
+        return T, tw, gp, gv, bc, pos
 
     def _gaze_scale(self) -> float:
         """Gaze weight factor: ``near_scale`` near the tcp target, 1 far from it."""
@@ -349,7 +421,7 @@ class WholeBodyController:
     def _regularization(self, blend: float) -> list[float]:
         """``[rho_v, rho_omega, rho_arm]`` at this blend (geometric interpolation)."""
         out = []
-        for a, b in zip(self._reg_near, self._reg_far):
+        for a, b in self._reg_pairs:
             if blend == 0.0:
                 out.append(a)
             elif a > 0 and b > 0:
@@ -360,22 +432,66 @@ class WholeBodyController:
 
     def _blend(self, q: np.ndarray, p_target: np.ndarray) -> float:
         """0 .. 1: distance from the target to the tcp's nominal position, smoothstepped."""
-        c, s = math.cos(q[2]), math.sin(q[2])
-        pn = self._tcp_nominal_base
-        dx = p_target[0] - (q[0] + c * pn[0] - s * pn[1])
-        dy = p_target[1] - (q[1] + s * pn[0] + c * pn[1])
-        dz = p_target[2] - pn[2]
+        x, y, th = q[:3].tolist()
+        px, py, pz = p_target.tolist()
+        c, s = math.cos(th), math.sin(th)
+        pn = self._tcp_nominal_base_f
+        dx = px - (x + c * pn[0] - s * pn[1])
+        dy = py - (y + s * pn[0] + c * pn[1])
+        dz = pz - pn[2]
         rc = self.config.regularization
         z = (math.sqrt(dx * dx + dy * dy + dz * dz) - rc.d_near) / (rc.d_far - rc.d_near)
         z = min(max(z, 0.0), 1.0)
         return z * z * (3.0 - 2.0 * z)
 
+    def _rows(self, state, dt: float, prev: np.ndarray, skip_relaxable: bool = False):
+        """``(G, h, parts)``: the static rows stacked on the dynamic ones. When every part is
+        the same object as in the last step, the same stacked arrays are returned (so a
+        solver can tell that the rows did not change)."""
+        parts = []
+        for lim, relaxable in zip(self._dynamic_ineq, self._relaxable):
+            if skip_relaxable and relaxable:
+                parts.append(None)
+            else:
+                parts.append(lim.inequalities(state, dt, prev))
+        G, h = self._static_G, self._static_h
+        if not parts:
+            self._rows_finite = False
+            return G, h, parts
+        c = self._rows_cache
+        if c is not None and len(c[0]) == len(parts):
+            for a, b in zip(parts, c[0]):
+                if a is None or b is None:
+                    if a is not b:
+                        break
+                elif a[0] is not b[0] or a[1] is not b[1]:
+                    break
+            else:
+                self._rows_finite = c[3]
+                return c[1], c[2], parts
+        dyn = [(np.asarray(d[0], float), np.asarray(d[1], float)) for d in parts if d is not None]
+        Gs = ([G] if G is not None else []) + [d[0] for d in dyn]
+        hs = ([h] if h is not None else []) + [d[1] for d in dyn]
+        if Gs:
+            G, h = np.vstack(Gs), np.concatenate(hs)
+        # Whether any row besides the static ones (the wheel rows) can bind: only those
+        # are checked after the solve.
+        finite = any(bool(np.isfinite(d[1]).any()) for d in dyn)
+        self._rows_cache = (parts, G, h, finite)
+        self._rows_finite = finite
+        return G, h, parts
+
     def step(self, q: np.ndarray, targets: Targets | Mapping[str, Any] | None = None, dt: float | None = None):
         """One control step at configuration ``q``: returns ``(Command, StepInfo)``.
 
         Raises ``ValueError`` for bad input (wrong shapes, NaN/inf, unknown target names,
-        ``dt <= 0``); never for a solver failure (then ``info.status`` says why and the
-        command is the hold command, all zeros).
+        ``dt <= 0``); never for a solver failure. When the solver fails (after its own cold
+        retry), the step is solved again with the acceleration limit left out, then also
+        without the floor rows (``info.relaxed`` names them); if that fails too,
+        ``info.status`` says why and the command is the hold command (all zeros). The
+        shipped limits leave ``u = 0`` feasible whenever the joints are within their
+        limits (see :mod:`dynamoma.control.limits`), so only user rows, or a push-back from
+        beyond a joint limit, can get that far.
         """
         t0 = time.perf_counter()
         robot = self.robot
@@ -383,45 +499,49 @@ class WholeBodyController:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number, got {dt!r}")
         tg = Targets.coerce(targets)
-        self._check_targets(tg)
+        T_raw, twist, gaze_p, gaze_v, base_cmd, posture_target = self._check_targets(tg)
+        q = self._check_q(q)
         tasks = self.tasks
         tcp_task, gaze_task, base_task, posture = tasks["tcp"], tasks["gaze"], tasks["base_command"], tasks["posture"]
-        use_gaze = tg.gaze_point is not None and gaze_task.weight.any()
+        use_gaze = gaze_p is not None and gaze_task.weight.any()
         frames = (self.tcp_frame, self.camera_frame) if use_gaze else (self.tcp_frame,)
-        state = KinematicState(robot, q, frames)  # validates q
-        q = state.q
+        state = KinematicState.from_checked(self._layout, q, frames)
 
         tcp_target = None
         active: list[Task] = []
-        if tg.tcp is not None:
-            tcp_target, twist = np.asarray(tg.tcp, dtype=float), tg.tcp_twist
+        if T_raw is not None:
+            tcp_target = T_raw
             if self.smoother is not None:
                 if not self.smoother.initialized:
                     self.smoother.reset(state.pose(self.tcp_frame))
                 tcp_target, sm_twist = self.smoother.update(tcp_target, twist)
                 twist = sm_twist if self.config.smoothing.feedforward else None
-            if twist is not None:
-                twist = np.asarray(twist, dtype=float)
-            tcp_task.set_target(tcp_target, twist, check=self.smoother is not None)
+                if twist is not None:
+                    twist = np.asarray(twist, dtype=float)
+                tcp_task.set_target(tcp_target, twist)
+            else:
+                tcp_task.set_target(tcp_target, twist, check=False)
             active.append(tcp_task)
         if use_gaze:
-            gaze_task.set_target(tg.gaze_point, tg.gaze_velocity)
+            gaze_task.point, gaze_task.velocity = gaze_p, gaze_v
             active.append(gaze_task)
-        posture.set_target(self._nominal if tg.posture is None else tg.posture)
+        nominal = self._nominal if posture_target is None else posture_target
+        if posture.nominal is not nominal:
+            posture.set_target(nominal)
         if posture.weight.any():
             active.append(posture)
 
         # -- objective: H = sum A^T A + diag(rho) + mu I,  g = -sum A^T b ---------------
         nu = robot.nu
         blend = 0.0 if tcp_target is None else self._blend(q, tcp_target[:3, 3])
-        H = self._H0.copy()
+        H, g = self._H, self._g
+        np.copyto(H, self._H0)
         rho = self._regularization(blend)
         H[0, 0] += rho[0]
         H[1, 1] += rho[1]
-        idx = self._arm_diag
-        H[idx, idx] += rho[2]
-        g = np.zeros(nu)
-        errors: dict[str, float] = {}
+        H.flat[self._arm_flat] += rho[2]
+        g.fill(0.0)
+        task_errors: list[tuple[Task, np.ndarray]] = []
         mu = 0.0
         for task in active:
             if task is gaze_task and tcp_target is not None:
@@ -429,45 +549,81 @@ class WholeBodyController:
             else:
                 e, m = task.accumulate(H, g, state, dt)
             mu += m
-            errors.update(task.error_summary(e))
-        if tg.base_command is not None:
-            base_task.set_target(tg.base_command)
-            A, b, _ = base_task.compute_qp_objective(state, dt)
-            H += A.T @ A
-            g -= A.T @ b
+            task_errors.append((task, e))
+        if base_cmd is not None:
+            base_task.command = base_cmd
+            base_task.accumulate(H, g, state, dt)
         if mu:
-            H[np.diag_indices(nu)] += mu
+            H.flat[self._diag_flat] += mu
 
         # -- constraints --------------------------------------------------------------
         prev = self._prev
-        boxes = [lim.bounds(state, dt, prev) for lim in self._dynamic_boxes]
+        lo, hi = self._static_lo.copy(), self._static_hi.copy()
+        entries: list[tuple[Limit, np.ndarray, np.ndarray, bool]] = []  # (limit, lower, upper, arm block only)
+        q_arm = q[self._arm_q]
+        for lim in self._dynamic_boxes:
+            if id(lim) in self._fast_arm:
+                bl, bu = lim.arm_bounds(q_arm, dt)
+                a_lo, a_hi = lo[2:], hi[2:]
+                np.maximum(a_lo, bl, out=a_lo)
+                np.minimum(a_hi, bu, out=a_hi)
+                entries.append((lim, bl, bu, True))
+            else:
+                bl, bu = lim.bounds(state, dt, prev)
+                bl, bu = np.asarray(bl, float), np.asarray(bu, float)
+                np.maximum(lo, bl, out=lo)
+                np.minimum(hi, bu, out=hi)
+                entries.append((lim, bl, bu, False))
         yielding = [lim.bounds(state, dt, prev) for lim in self._yielding]
-        if len(boxes) == 1 and not yielding:
-            lo = np.maximum(self._static_lo, boxes[0][0])
-            hi = np.minimum(self._static_hi, boxes[0][1])
-        else:
-            lo, hi = intersect_boxes(self._static_lo, self._static_hi, boxes, yielding)
-        G, h = self._static_G, self._static_h
-        dyn = [lim.inequalities(state, dt, prev) for lim in self._dynamic_ineq]
-        if dyn:
-            Gs = ([G] if G is not None else []) + [np.asarray(d[0], float) for d in dyn]
-            hs = ([h] if h is not None else []) + [np.asarray(d[1], float) for d in dyn]
-            G, h = np.vstack(Gs), np.concatenate(hs)
+        lo_firm, hi_firm = lo, hi
+        if yielding:
+            lo, hi = lo.copy(), hi.copy()
+            for yl, yu in yielding:
+                nl = np.clip(yl, lo, hi)
+                nh = np.clip(yu, lo, hi)
+                np.maximum(lo, nl, out=lo)
+                np.minimum(hi, nh, out=hi)
+        G, h, parts = self._rows(state, dt, prev)
 
         res = self.solver.solve(H, g, lo, hi, G, h)
+        solve_time, iterations, retried = res.solve_time, res.iterations, getattr(res, "retried", False)
+        relaxed: tuple[str, ...] = ()
+        # Floor rows can only be the conflict where one of them is finite (near the floor).
+        has_floor = any(rel and p is not None and bool(np.isfinite(p[1]).any()) for p, rel in zip(parts, self._relaxable))
+        if res.x is None and (yielding or has_floor):
+            # Relax in the documented order: the floor rows become soft (one slack), then
+            # the acceleration limit is left out as well.
+            plans = [("floor",)] if has_floor else []
+            if yielding:
+                plans.append(("floor", "acceleration") if has_floor else ("acceleration",))
+            for names in plans:
+                if "acceleration" in names:
+                    lo, hi, yielding = lo_firm, hi_firm, []
+                if "floor" in names:
+                    r2 = self._solve_soft_floor(H, g, lo, hi, G, h, parts)
+                else:
+                    r2 = self.solver.solve(H, g, lo, hi, G, h)
+                solve_time += r2.solve_time
+                iterations += r2.iterations
+                if r2.x is not None:
+                    res, relaxed = r2, names
+                    break
+            if "floor" in relaxed:  # the soft rows are not checked or reported as hard ones
+                G, h, parts = self._rows(state, dt, prev, skip_relaxable=True)
         status, correction = res.status, 0.0
         x = res.x
         if x is not None:
             xc = np.minimum(np.maximum(x, lo), hi)
-            wheel = self._wheel
-            if wheel is not None:
-                (a, b_), (c, d) = wheel.W.tolist()
+            ww = self._wheel_w
+            if ww is not None:
+                a, b_, c, d = ww
                 v, w = float(xc[0]), float(xc[1])
                 ws = max(abs(a * v + b_ * w), abs(c * v + d * w))
-                if ws > wheel.h[0]:
-                    xc[:2] *= wheel.h[0] / ws
+                hmax = float(self._wheel.h[0])
+                if ws > hmax:
+                    xc[:2] *= hmax / ws
             correction = float(np.abs(xc - x).max())
-            if dyn and (G @ xc - h > 1e-6 * (1.0 + np.abs(h))).any():
+            if self._rows_finite and (G @ xc - h > 1e-6 * (1.0 + np.abs(h))).any():
                 # Rows other than the wheel limits (already enforced above) are violated:
                 # the solver's answer is not trustworthy.
                 status, x = "constraint_violation", None
@@ -475,56 +631,135 @@ class WholeBodyController:
                 x = xc
         if x is None:
             u = np.zeros(nu)
-            active_names: tuple[str, ...] = ()
         else:
             u = x
-            active_names = self._active_names(u, lo, hi, boxes, yielding, G, h, dyn)
         self._prev = u
 
-        if tg.base_command is not None:
-            db = u[:2] - base_task.command
-            errors["base_command"] = math.sqrt(float(db @ db))
-        if posture not in active:
-            errors.update(posture.error_summary(posture.compute_error(state)))
+        # -- unreachable target: no progress while the tcp is not there ------------------
+        stalled_steps = self._stalled
+        if tcp_target is not None and x is not None:
+            e = task_errors[0][1]
+            de = tcp_task.last_jacobian @ u
+            if tcp_task.last_feedforward is not None:
+                de -= tcp_task.last_feedforward
+            ex, ey, ez, ea, eb, ec = e.tolist()
+            tc = self.config.tcp
+            if ex * ex + ey * ey + ez * ez > tc.stall_position**2 or ea * ea + eb * eb + ec * ec > tc.stall_orientation**2:
+                # Closing speed of the task's own weighted error |W e| (m/s-equivalent).
+                we = tcp_task.last_weight * e
+                nw = math.sqrt(float(we @ we))
+                stalled = nw == 0.0 or -float(we @ (tcp_task.last_weight * de)) / nw < tc.stall_speed
+            else:
+                stalled = False
+            stalled_steps = self._stalled = self._stalled + 1 if stalled else 0
+        elif tcp_target is None:
+            stalled_steps = self._stalled = 0
+
         cmd = Command(float(u[0]), float(u[1]), u[2:].copy(), self._wheel_matrix @ u[:2], hold=x is None)
         info = StepInfo(
             status=status,
             solver=self.solver.name,
-            errors=errors,
-            active_limits=active_names,
-            solve_time=res.solve_time,
+            errors=self._errors_thunk(task_errors, posture, state, base_cmd, u),
+            active_limits=() if x is None else self._active_thunk(u, lo, hi, entries, yielding, G, h, parts),
+            solve_time=solve_time,
             step_time=0.0,
-            iterations=res.iterations,
+            iterations=iterations,
             base_blend=blend,
             flipped=tcp_task.flipped and tcp_target is not None,
             correction=correction,
             tcp_target=tcp_target,
+            unreachable=stalled_steps >= self.config.tcp.stall_steps,
+            stalled_steps=stalled_steps,
+            relaxed=relaxed,
+            retried=retried,
         )
         info.step_time = time.perf_counter() - t0
         return cmd, info
 
-    def _active_names(self, u, lo, hi, boxes, yielding, G, h, dyn) -> tuple[str, ...]:
-        # A bound is active when the solution is within _ACTIVE_TOL (relative) of it.
-        tol = _ACTIVE_TOL * (1.0 + np.abs(u))
-        at_lo = u - lo <= tol
-        at_hi = hi - u <= tol
-        act_rows = None if G is None else (G @ u >= h - _ACTIVE_TOL * (1.0 + np.abs(h)))
-        if not (at_lo.any() or at_hi.any()) and (act_rows is None or not act_rows.any()):
-            return ()
-        entries = [(lim, bl, bu) for lim, bl, bu in self._static_boxes]
-        entries += [(lim, b[0], b[1]) for lim, b in zip(self._dynamic_boxes, boxes)]
-        entries += [(lim, b[0], b[1]) for lim, b in zip(self._yielding, yielding)]
-        names = []
-        for side, mask, bound in (("lower", at_lo, lo), ("upper", at_hi, hi)):
-            for i in np.nonzero(mask)[0]:
-                # The limit whose own bound is (closest to) the combined one.
-                best = min(entries, key=lambda e: abs((e[1] if side == "lower" else e[2])[i] - bound[i]))
-                names.append(f"{best[0].name}:{self.variable_names[i]}:{side}")
-        if act_rows is not None and act_rows.any():
-            rows = list(self._static_rows) + [(lim, len(d[1])) for lim, d in zip(self._dynamic_ineq, dyn)]
-            k = 0
-            for lim, n in rows:
-                rn = lim.row_names(n)
-                names.extend(rn[j] for j in range(n) if act_rows[k + j])
-                k += n
-        return tuple(names)
+    #: Weight (per (m/s)^2) of the slack of the floor rows once they are made soft.
+    floor_slack_weight = 1e4
+
+    def _solve_soft_floor(self, H, g, lo, hi, G, h, parts):
+        """Solve with the floor rows softened: ``G_f u - s <= h_f``, ``s >= 0`` (m/s), cost
+        ``floor_slack_weight * s^2 / 2`` added; the other rows stay hard."""
+        nu = H.shape[0]
+        n_static = 0 if self._static_G is None else self._static_G.shape[0]
+        slack_col = np.zeros(G.shape[0])
+        k = n_static
+        for p, rel in zip(parts, self._relaxable):
+            if p is None:
+                continue
+            n = len(p[1])
+            if rel:
+                slack_col[k : k + n] = -1.0
+            k += n
+        Hs = np.zeros((nu + 1, nu + 1))
+        Hs[:nu, :nu] = H
+        Hs[nu, nu] = self.floor_slack_weight
+        Gs = np.hstack([G, slack_col[:, None]])
+        res = self.solver.solve(Hs, np.append(g, 0.0), np.append(lo, 0.0), np.append(hi, np.inf), Gs, h)
+        if res.x is not None:
+            res.x = res.x[:nu].copy()
+        return res
+
+    # ------------------------------------------------------------------ diagnostics
+    def _errors_thunk(self, task_errors, posture, state, base_cmd, u) -> Callable[[], dict[str, float]]:
+        # The errors of the tasks in the QP, the base command residual, then the posture
+        # error when the posture task was off (weight 0).
+        extra = None if any(t is posture for t, _ in task_errors) else posture.compute_error(state)
+        base_res = None if base_cmd is None else u[:2] - base_cmd
+
+        def errors() -> dict[str, float]:
+            out: dict[str, float] = {}
+            for task, e in task_errors:
+                out.update(task.error_summary(e))
+            if base_res is not None:
+                out["base_command"] = math.sqrt(float(base_res @ base_res))
+            if extra is not None:
+                out.update(posture.error_summary(extra))
+            return out
+
+        return errors
+
+    def _active_thunk(self, u, lo, hi, entries, yielding, G, h, parts) -> Callable[[], tuple[str, ...]]:
+        static_boxes = list(self._static_boxes)
+        static_rows = list(self._static_rows)
+        dynamic_ineq = list(self._dynamic_ineq)
+        yielding_limits = list(self._yielding) if yielding else []
+        names_u = self.variable_names
+
+        def active() -> tuple[str, ...]:
+            # A bound is active when the solution is within _ACTIVE_TOL (relative) of it.
+            tol = _ACTIVE_TOL * (1.0 + np.abs(u))
+            at_lo = u - lo <= tol
+            at_hi = hi - u <= tol
+            if G is None:
+                act_rows = None
+            else:
+                with np.errstate(invalid="ignore"):  # h = inf: never active
+                    act_rows = G @ u >= h - _ACTIVE_TOL * (1.0 + np.abs(h))
+            if not (at_lo.any() or at_hi.any()) and (act_rows is None or not act_rows.any()):
+                return ()
+            inf2 = np.full(2, np.inf)
+            boxes = [(lim, bl, bu) for lim, bl, bu in static_boxes]
+            for lim, bl, bu, arm_only in entries:
+                if arm_only:
+                    bl, bu = np.concatenate([-inf2, bl]), np.concatenate([inf2, bu])
+                boxes.append((lim, bl, bu))
+            boxes += [(lim, b[0], b[1]) for lim, b in zip(yielding_limits, yielding)]
+            names = []
+            for side, mask, bound in (("lower", at_lo, lo), ("upper", at_hi, hi)):
+                for i in np.nonzero(mask)[0]:
+                    # The limit whose own bound is (closest to) the combined one.
+                    best = min(boxes, key=lambda e: abs((e[1] if side == "lower" else e[2])[i] - bound[i]))
+                    names.append(f"{best[0].name}:{names_u[i]}:{side}")
+            if act_rows is not None and act_rows.any():
+                rows = list(static_rows) + [(lim, len(d[1])) for lim, d in zip(dynamic_ineq, parts) if d is not None]
+                k = 0
+                for lim, n in rows:
+                    rn = lim.row_names(n)
+                    names.extend(rn[j] for j in range(n) if act_rows[k + j])
+                    k += n
+            return tuple(names)
+
+        return active

@@ -8,14 +8,26 @@ active) and one of
 * ``inequalities(state, dt, previous) -> (G, h)`` (``is_box = False``),
 
 where ``previous`` is the last command sent (for acceleration limits). Box limits are
-intersected; :class:`ArmPositionLimit` and the velocity limits always leave ``u = 0`` or a
-push-back velocity feasible, and an acceleration limit gives way where it conflicts with
-them (``yields = True``), so the shipped limits can never make the QP infeasible.
+intersected.
+
+Why the shipped limits are compatible: with every arm joint inside its position limits,
+``u = 0`` satisfies all of them -- the position, velocity and base boxes contain 0, the
+wheel rows hold at ``(v, omega) = 0``, and the floor rows (:class:`FloorClearance`) never
+ask a point to rise, only to descend no faster than its clearance allows, so 0 is
+feasible for them too. A joint outside its limits makes the box ask for a push-back
+velocity on that joint only (never an empty box). The acceleration limit gives way where
+it conflicts with the other boxes (``yields = True``). What is left -- acceleration
+against the wheel or floor rows, a push-back against the floor rows, user rows -- the
+controller handles on a solver failure by relaxing, in this order: the acceleration limit,
+then the floor rows; user rows are never relaxed (see
+:meth:`~dynamoma.control.WholeBodyController.step`).
 """
 
 from __future__ import annotations
 
 from typing import Sequence
+
+import math
 
 import numpy as np
 
@@ -27,6 +39,8 @@ __all__ = [
     "WheelSpeedLimit",
     "AccelerationLimit",
     "LinearInequality",
+    "FloorClearance",
+    "frame_distance_bound",
     "intersect_boxes",
 ]
 
@@ -80,13 +94,17 @@ class ArmPositionLimit(Limit):
         self._sl = robot.arm_slice
         self._inf = np.full(robot.nu - robot.n_arm, np.inf)
 
-    def bounds(self, state, dt, previous):
-        q = state.q[self._sl]
+    def arm_bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of the arm joint velocities (rad/s) at arm posture ``q_arm``."""
         k = self.gain / dt
         vmax = self.vmax
-        lo = np.concatenate([-self._inf, np.minimum(np.maximum(k * (self.lower - q), -vmax), vmax)])
-        hi = np.concatenate([self._inf, np.minimum(np.maximum(k * (self.upper - q), -vmax), vmax)])
+        lo = np.minimum(np.maximum(k * (self.lower - q_arm), -vmax), vmax)
+        hi = np.minimum(np.maximum(k * (self.upper - q_arm), -vmax), vmax)
         return lo, hi
+
+    def bounds(self, state, dt, previous):
+        lo, hi = self.arm_bounds(state.q[self._sl], dt)
+        return np.concatenate([-self._inf, lo]), np.concatenate([self._inf, hi])
 
 
 class ArmVelocityLimit(Limit):
@@ -194,6 +212,152 @@ class LinearInequality(Limit):
         if self.G.shape[1] != state.robot.nu:
             raise ValueError(f"LinearInequality {self.name!r}: G has {self.G.shape[1]} columns, nu = {state.robot.nu}")
         return self.G, self.h
+
+
+def frame_distance_bound(model, frame_a: int, frame_b: int) -> float:
+    """An upper bound (m) on the distance between the origins of two frames of a Pinocchio
+    ``model`` over every configuration. Both frames hang below their lowest common joint
+    ``c``; the two offsets that leave ``c`` are fixed in ``c``'s frame, so their difference
+    is exact; every further offset on the path adds its length, and every prismatic joint
+    on it its travel (revolute joints rotate about an axis through their own origin, so
+    they add nothing). Exact for two frames on the same joint."""
+
+    def chain(fid: int) -> list[int]:
+        j, out = model.frames[fid].parentJoint, []
+        while j > 0:
+            out.append(j)
+            j = model.parents[j]
+        out.append(0)
+        return out
+
+    def travel(j: int) -> float:
+        jm = model.joints[j]
+        name = jm.shortname()
+        if not (name.startswith("JointModelP") and "Planar" not in name):
+            return 0.0
+        lo, hi = model.lowerPositionLimit[jm.idx_q], model.upperPositionLimit[jm.idx_q]
+        return float(max(abs(lo), abs(hi))) if math.isfinite(lo) and math.isfinite(hi) else math.inf
+
+    ca, cb = chain(frame_a), chain(frame_b)
+    common = next(j for j in ca if j in cb)
+    side_a, side_b = ca[: ca.index(common)], cb[: cb.index(common)]
+    ta = np.asarray(model.frames[frame_a].placement.translation)
+    tb = np.asarray(model.frames[frame_b].placement.translation)
+    top_a = np.asarray(model.jointPlacements[side_a[-1]].translation) if side_a else ta
+    top_b = np.asarray(model.jointPlacements[side_b[-1]].translation) if side_b else tb
+    bound = float(np.linalg.norm(top_a - top_b))
+    for side, t in ((side_a, ta), (side_b, tb)):
+        if side:
+            bound += float(np.linalg.norm(t))
+            bound += sum(float(np.linalg.norm(model.jointPlacements[j].translation)) for j in side[:-1])
+            bound += sum(travel(j) for j in side)
+    return bound
+
+
+class FloorClearance(Limit):
+    """Guarded points of the robot stay above the floor: one linearised row per point.
+
+    For a point at height ``z`` (world, m) with vertical Jacobian row ``J_z`` (1 x nu),
+    ``-J_z u <= gain * max(z - floor_height - margin, 0) / dt``: in one step of ``dt`` the
+    point may close at most the fraction ``gain`` of its clearance above
+    ``floor_height + margin``, and a point at or below that height may not descend
+    further. The rows never ask for an upward motion, so ``u = 0`` always satisfies them
+    (see the module docstring); tasks bring a point back up.
+
+    Rows of points more than ``activation`` (m) above ``floor_height + margin`` are left
+    out (``G`` row 0, ``h = inf``): such a row could bind only at a descent faster than
+    ``gain * activation / dt`` (3.75 m/s with the defaults), beyond what the speed-capped
+    tasks ask for. A frame is not even looked at while the ``reference`` frame (the tcp,
+    whose pose the step has already) is higher above that height than the frame's
+    :func:`frame_distance_bound` from it plus ``activation``.
+    """
+
+    name = "floor"
+    is_box = False
+
+    def __init__(
+        self,
+        robot,
+        frames,
+        margin: float = 0.05,
+        gain: float = 0.5,
+        floor_height: float = 0.0,
+        activation: float = 0.15,
+        reference: str | None = None,
+    ) -> None:
+        frames = tuple(frames)
+        if not frames:
+            raise ValueError("FloorClearance needs at least one frame")
+        for f in frames:
+            robot.frame_id(f)  # unknown names raise with close matches
+        if not 0.0 < gain <= 1.0:
+            raise ValueError(f"FloorClearance gain must be in (0, 1], got {gain}")
+        if not (math.isfinite(margin) and margin >= 0 and math.isfinite(activation) and activation >= 0):
+            raise ValueError("FloorClearance margin and activation must be finite and >= 0")
+        if not math.isfinite(floor_height):
+            raise ValueError("FloorClearance floor_height must be finite")
+        self.frames = frames
+        self.margin, self.gain, self.floor_height, self.activation = float(margin), float(gain), float(floor_height), float(activation)
+        self.reference = reference or robot.frames.tcp
+        ref = robot.frame_id(self.reference)
+        #: Upper bounds (m) on each guarded frame's distance from the reference frame.
+        self.reach = tuple(frame_distance_bound(robot.model, ref, robot.frame_id(f)) for f in frames)
+        self._by_reach = sorted(zip(range(len(frames)), frames, self.reach), key=lambda t: -t[2])
+        n, nu = len(frames), robot.nu
+        self._G_far = np.zeros((n, nu))
+        self._h_far = np.full(n, np.inf)
+        self._G_far.setflags(write=False)
+        self._h_far.setflags(write=False)
+        self._names = [f"{self.name}:{f}" for f in frames]
+
+    @classmethod
+    def default_frames(cls, robot) -> tuple[str, ...]:
+        """tcp, camera and flange frames, the links moved by the arm joints after the first
+        two (forearm and wrist links of a UR arm) and the gripper's finger links."""
+        model = robot.model
+        names = [robot.frames.tcp, robot.frames.camera, robot.frames.flange]
+        for jn in list(robot.arm_joints[2:]) + list(robot.gripper_joints):
+            jid = model.getJointId(jn)
+            body = next((f.name for f in model.frames if f.parentJoint == jid and f.type == pin_body()), None)
+            if body is not None:
+                names.append(body)
+        out: list[str] = []
+        for n in names:
+            if n not in out and model.existFrame(n):
+                out.append(n)
+        return tuple(out)
+
+    def clearance_floor(self) -> float:
+        """Height (m, world) the guarded points are kept above: floor height + margin."""
+        return self.floor_height + self.margin
+
+    def inequalities(self, state, dt, previous):
+        z0 = self.floor_height + self.margin
+        act = self.activation
+        far = float(state.pose(self.reference)[2, 3]) - z0 - act
+        G = h = None
+        for i, f, reach in self._by_reach:
+            if reach < far:
+                break  # this one and the rest (closer to the reference) are high enough
+            c = float(state.translation(f)[2]) - z0
+            if c > act:
+                continue
+            if G is None:
+                G, h = np.zeros_like(self._G_far), np.full(len(self.frames), np.inf)
+            G[i] = -state.jacobian(f)[2]
+            h[i] = self.gain / dt * c if c > 0.0 else 0.0
+        if G is None:
+            return self._G_far, self._h_far
+        return G, h
+
+    def row_names(self, n_rows: int) -> list[str]:
+        return list(self._names)
+
+
+def pin_body():
+    import pinocchio as pin
+
+    return pin.FrameType.BODY
 
 
 def intersect_boxes(

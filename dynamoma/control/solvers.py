@@ -1,8 +1,17 @@
 """QP back-ends for ``min 1/2 x^T H x + g^T x  s.t.  lb <= x <= ub,  G x <= h``.
 
-* ``"proxqp"`` (default): one persistent, warm-started ``proxsuite.proxqp.dense.QP`` with
-  box constraints, updated in place every step and re-initialised only when the number of
-  variables or inequality rows changes (or after a failed solve).
+* ``"daqp"`` (the default when installed, see :func:`default_solver`): one persistent
+  ``daqp.Model`` (a dual active-set method for small dense problems), updated in place
+  every step and warm-started from the previous active set. It solves the QP exactly (to
+  rounding) for the active set it finds, in 1-3 iterations per control step, with no
+  infeasibility heuristics that could misfire on a feasible problem, and plain C loops (the
+  same bits whatever the memory alignment).
+* ``"proxqp"``: one persistent, warm-started ``proxsuite.proxqp.dense.QP`` with box
+  constraints, updated in place every step and re-initialised only when the number of
+  variables or inequality rows changes. A warm-started solve that reports the problem
+  infeasible is retried at once on the same object without initial guess (proxsuite 0.8.0
+  can declare a feasible problem ``primal_infeasible`` when warm-started from a very
+  different active set; ``tests/control/test_infeasibility.py`` replays such a case).
 * ``"osqp"``: one persistent ``osqp.OSQP`` with a fixed sparsity pattern (dense upper
   triangle of ``H``, identity rows for the box, dense rows for ``G``), updated with
   ``update(Px, q, Ax, l, u)``, warm-started.
@@ -10,7 +19,9 @@
   every call: no warm start).
 
 No back-end raises in :meth:`QPSolver.solve`: failures are reported in
-:attr:`QPResult.status` (``"solved"`` on success).
+:attr:`QPResult.status` (``"solved"`` on success). After a failure the persistent back-ends
+forget their warm start, so that the next step starts from the same (cold) state in every
+run.
 """
 
 from __future__ import annotations
@@ -20,9 +31,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QPResult", "QPSolver", "ProxQPSolver", "OSQPSolver", "QpsolversSolver", "make_solver", "available_solvers"]
+__all__ = [
+    "QPResult",
+    "QPSolver",
+    "DAQPSolver",
+    "ProxQPSolver",
+    "OSQPSolver",
+    "QpsolversSolver",
+    "make_solver",
+    "available_solvers",
+    "default_solver",
+]
 
 _BIG = 1e20  # stands for infinity in the back-ends that want finite bounds
+_DAQP_INF = 1e30  # DAQP's own infinity
 
 
 @dataclass
@@ -33,6 +55,8 @@ class QPResult:
     status: str
     iterations: int = 0
     solve_time: float = 0.0
+    #: The warm-started solve failed and this is the result of a cold retry.
+    retried: bool = False
 
     @property
     def ok(self) -> bool:
@@ -55,7 +79,7 @@ class QPSolver:
             self.reset()
             res = QPResult(None, f"error: {type(exc).__name__}: {exc}")
         res.solve_time = time.perf_counter() - t0
-        if res.x is not None and not np.all(np.isfinite(res.x)):
+        if res.x is not None and not np.isfinite(res.x).all():
             self.reset()
             res.x, res.status = None, "error: non-finite solution"
         return res
@@ -81,6 +105,10 @@ class ProxQPSolver(QPSolver):
         self._dims: tuple[int, int] | None = None
         self._C = self._l = None
         self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
+        self._false_certificates = (
+            proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
+            proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE,
+        )
         self._status_names = {
             proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: "max_iter_reached",
             proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: "primal_infeasible",
@@ -124,10 +152,95 @@ class ProxQPSolver(QPSolver):
             qp.update(H, g, None, None, C, l, u, lb, ub, update_preconditioner=False)
             qp.solve()
         info = qp.results.info
+        retried = False
+        if info.status in self._false_certificates and self.warm_start:
+            # A warm start from a very different active set can end in a false
+            # infeasibility certificate: solve again from scratch, on the same object.
+            s = qp.settings
+            s.initial_guess = self._proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.solve()
+            s.initial_guess = self._proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            info, retried = qp.results.info, True
         if info.status != self._solved:
             self.reset()  # do not warm-start from a failed iterate
-            return QPResult(None, self._status_names.get(info.status, str(info.status)), int(info.iter))
-        return QPResult(qp.results.x.copy(), "solved", int(info.iter))
+            return QPResult(None, self._status_names.get(info.status, str(info.status)), int(info.iter), retried=retried)
+        return QPResult(qp.results.x.copy(), "solved", int(info.iter), retried=retried)
+
+
+class DAQPSolver(QPSolver):
+    """Persistent DAQP model, warm-started from the previous active set (see the module
+    docstring).
+
+    The box ``lb <= x <= ub`` is DAQP's simple bounds, ``G x <= h`` its general rows
+    (lower side ``-inf``); infinite bounds become DAQP's ``1e30``. ``eps_abs`` is DAQP's
+    primal feasibility tolerance (how far outside a bound the answer may end, before the
+    controller clips it); ``max_iter`` its iteration limit.
+    """
+
+    name = "daqp"
+
+    def __init__(self, **kw) -> None:
+        super().__init__(**kw)
+        import daqp
+
+        self._daqp = daqp
+        self._model = None
+        self._dims: tuple[int, int] | None = None
+        self._G = None
+        self._bu = self._bl = self._sense = None
+
+    def reset(self) -> None:
+        self._model, self._dims, self._G = None, None, None
+
+    def _bounds(self, lb, ub, h, n, m):
+        # Only +inf upper and -inf lower bounds occur in the controller's problems (an
+        # infinite bound on the wrong side is infeasible and stays so as +-1e30).
+        bu, bl = self._bu, self._bl
+        np.minimum(ub, _DAQP_INF, out=self._bu_x)
+        np.maximum(lb, -_DAQP_INF, out=self._bl_x)
+        if m:
+            np.minimum(h, _DAQP_INF, out=self._bu_g)
+        return bu, bl
+
+    def _solve(self, H, g, lb, ub, G, h):
+        n = H.shape[0]
+        m = 0 if G is None else G.shape[0]
+        if self._model is None or self._dims != (n, m) or not self.warm_start:
+            from ctypes import c_int
+
+            self._bu, self._bl = np.empty(n + m), np.full(n + m, -_DAQP_INF)
+            self._bu_x, self._bl_x, self._bu_g = self._bu[:n], self._bl[:n], self._bu[n:]
+            self._sense = np.zeros(n + m, dtype=c_int)
+            bu, bl = self._bounds(lb, ub, h, n, m)
+            A = np.ascontiguousarray(G, dtype=float) if m else np.zeros((0, n))
+            model = self._daqp.Model()
+            model.settings = {"primal_tol": self.eps_abs, "iter_limit": self.max_iter}
+            flag, _ = model.setup(np.ascontiguousarray(H), np.ascontiguousarray(g), A, bu, bl, self._sense)
+            if flag < 0:
+                return QPResult(None, f"setup_failed_{flag}")
+            self._model, self._dims, self._G = model, (n, m), G
+        else:
+            bu, bl = self._bounds(lb, ub, h, n, m)
+            A = None
+            if m and G is not self._G:
+                A = np.ascontiguousarray(G, dtype=float)
+                self._G = G
+            self._model.update(H=H, f=g, A=A, bupper=bu, blower=bl)
+        x, _, flag, info = self._model.solve()
+        if flag <= 0:
+            self.reset()
+            return QPResult(None, _DAQP_STATUS.get(flag, f"exitflag_{flag}"), int(info["iterations"]))
+        return QPResult(np.array(x, dtype=float), "solved", int(info["iterations"]))
+
+
+_DAQP_STATUS = {
+    -1: "primal_infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "max_iter_reached",
+    -5: "nonconvex",
+    -6: "initial_active_set_infeasible",
+}
 
 
 class OSQPSolver(QPSolver):
@@ -220,9 +333,23 @@ class QpsolversSolver(QPSolver):
         return QPResult(np.asarray(sol.x, dtype=float), "solved")
 
 
+def _has_daqp() -> bool:
+    try:
+        import daqp  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def default_solver() -> str:
+    """The back-end that ``SolverConfig(name="auto")`` picks: ``"daqp"`` when the ``daqp``
+    package is installed (``pip install 'dynamoma[fast]'``), else ``"proxqp"``."""
+    return "daqp" if _has_daqp() else "proxqp"
+
+
 def available_solvers() -> list[str]:
-    """Names accepted by :func:`make_solver`."""
-    names = ["proxqp", "osqp"]
+    """Names accepted by :func:`make_solver` (besides ``"auto"``)."""
+    names = ["proxqp", "osqp"] + (["daqp"] if _has_daqp() else [])
     try:
         import qpsolvers
 
@@ -232,20 +359,24 @@ def available_solvers() -> list[str]:
     return names
 
 
-def make_solver(name: str = "proxqp", **settings) -> QPSolver:
-    """The back-end called ``name``: ``"proxqp"``, ``"osqp"`` (persistent), any other
-    installed ``qpsolvers`` back-end, or ``"qpsolvers:<name>"`` to force the (rebuilt every
-    step) ``qpsolvers`` wrapper of any back-end. Unknown names raise ``ValueError``
-    listing the installed ones."""
+def make_solver(name: str = "auto", **settings) -> QPSolver:
+    """The back-end called ``name``: ``"auto"`` (:func:`default_solver`), ``"daqp"``,
+    ``"proxqp"``, ``"osqp"`` (persistent), any other installed ``qpsolvers`` back-end, or
+    ``"qpsolvers:<name>"`` to force the (rebuilt every step) ``qpsolvers`` wrapper of any
+    back-end. Unknown names raise ``ValueError`` listing the installed ones."""
     key = name.lower()
+    if key == "auto":
+        key = default_solver()
     if key == "proxqp":
         return ProxQPSolver(**settings)
     if key == "osqp":
         return OSQPSolver(**settings)
+    if key == "daqp" and _has_daqp():
+        return DAQPSolver(**settings)
     names = available_solvers()
     sub = key.split(":", 1)[1] if key.startswith("qpsolvers:") else key
     if sub not in names:
-        raise ValueError(f"unknown or uninstalled QP solver {name!r}; available: {names} (or 'qpsolvers:<name>')")
+        raise ValueError(f"unknown or uninstalled QP solver {name!r}; available: {['auto', *names]} (or 'qpsolvers:<name>')")
     solver = QpsolversSolver(sub, **settings)
     solver.name = key
     return solver

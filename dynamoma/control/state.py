@@ -5,17 +5,73 @@ pose and the command-space Jacobian (6 x nu, rows [linear; angular], world axes,
 ``u = [v, omega, qd_arm]``) of the frames it is asked for, so that the tasks of a step
 reuse them.
 
-It uses the robot model's own ``update`` / ``pose`` / ``jacobian``; the robot's ``data``
-is left as by ``robot.update(q)``.
+Built as ``KinematicState(robot, q, frames)`` it validates ``q`` and uses the robot
+model's own ``update`` / ``pose`` / ``jacobian``. The controller builds it with
+:meth:`KinematicState.from_checked` instead: ``q`` already validated, and Pinocchio called
+directly through a :class:`PinocchioLayout` (preallocated configuration buffer, frame ids
+and Jacobian columns looked up once), with the same Pinocchio functions and therefore the
+same numbers. Either way the robot's ``data`` is left as by ``robot.update(q)``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Iterable
 
 import numpy as np
+import pinocchio as pin
 
-__all__ = ["KinematicState"]
+__all__ = ["KinematicState", "PinocchioLayout"]
+
+_LWA = pin.LOCAL_WORLD_ALIGNED
+
+
+class PinocchioLayout:
+    """Where ``q = [x, y, theta, arm..., gripper]`` and ``u = [v, omega, arm...]`` sit in the
+    Pinocchio model of a :class:`~dynamoma.kinematics.robot.RobotModel`, worked out once
+    from its public description (joint names, ``drive_map``).
+
+    :meth:`update` writes ``q`` into a preallocated Pinocchio configuration
+    ``[x, y, cos theta, sin theta, arm..., fingers]`` (the gripper opening split evenly
+    over the finger joints) and runs ``computeJointJacobians`` + ``updateFramePlacements``
+    on ``robot.data``, as ``RobotModel.update`` does.
+    """
+
+    def __init__(self, robot) -> None:
+        model = robot.model
+        self.robot, self.model, self.data = robot, model, robot.data
+        self.arm_iq = np.array([model.joints[model.getJointId(n)].idx_q for n in robot.arm_joints], dtype=np.int64)
+        self.grip_iq = np.array([model.joints[model.getJointId(n)].idx_q for n in robot.gripper_joints], dtype=np.int64)
+        self.n_grip = len(self.grip_iq)
+        self.u_columns = np.asarray(robot.drive_map().argmax(axis=0), dtype=np.int64)
+        self.qpin = pin.neutral(model)
+        self._arm = slice(3, 3 + robot.n_arm)
+        self._fid: dict[str, int] = {}
+
+    def frame_id(self, frame: str) -> int:
+        fid = self._fid.get(frame)
+        if fid is None:
+            fid = self._fid[frame] = self.robot.frame_id(frame)  # raises with close names
+        return fid
+
+    def update(self, q: np.ndarray) -> None:
+        """Forward kinematics and joint Jacobians at the (validated) configuration ``q``."""
+        qp = self.qpin
+        th = q[2]
+        qp[0], qp[1], qp[2], qp[3] = q[0], q[1], math.cos(th), math.sin(th)
+        qp[self.arm_iq] = q[self._arm]
+        if self.n_grip:
+            qp[self.grip_iq] = q[-1] / self.n_grip
+        pin.computeJointJacobians(self.model, self.data, qp)
+        pin.updateFramePlacements(self.model, self.data)
+
+    def pose(self, fid: int) -> np.ndarray:
+        """4x4 world pose of frame ``fid`` from the last :meth:`update`."""
+        return self.data.oMf[fid].homogeneous
+
+    def jacobian(self, fid: int) -> np.ndarray:
+        """6 x nu command-space Jacobian of frame ``fid`` (world axes) from the last update."""
+        return pin.getFrameJacobian(self.model, self.data, fid, _LWA).take(self.u_columns, axis=1)
 
 
 class KinematicState:
@@ -23,21 +79,40 @@ class KinematicState:
 
     ``frames`` are computed eagerly with one forward-kinematics pass; any other frame
     asked for later is computed from ``q`` again (correct even if the robot model was
-    updated elsewhere in between, only slower). Returned arrays must not be modified.
+    updated elsewhere in between, only slower) -- except in a state made by
+    :meth:`from_checked`, which reads the robot's current kinematics (valid until the
+    robot model is updated at another configuration). Returned arrays must not be
+    modified.
     """
 
-    __slots__ = ("robot", "q", "_poses", "_jacs")
+    __slots__ = ("robot", "q", "_poses", "_jacs", "_layout")
 
     def __init__(self, robot, q: np.ndarray, frames: Iterable[str] = ()) -> None:
         self.robot = robot
         self.q = q = robot.check_q(q)
         self._poses: dict[str, np.ndarray] = {}
         self._jacs: dict[str, np.ndarray] = {}
+        self._layout = None
         if frames:
             robot.update(q)
             for f in frames:
                 self._poses[f] = robot.data.oMf[robot.frame_id(f)].homogeneous
                 self._jacs[f] = robot.jacobian(f)
+
+    @classmethod
+    def from_checked(cls, layout: PinocchioLayout, q: np.ndarray, frames: Iterable[str] = ()) -> "KinematicState":
+        """The state at an already validated ``q`` (float array of shape ``(nq,)``, finite),
+        computed through ``layout``; ``frames`` are cached at once."""
+        self = cls.__new__(cls)
+        self.robot, self.q, self._layout = layout.robot, q, layout
+        layout.update(q)
+        poses, jacs = {}, {}
+        for f in frames:
+            fid = layout.frame_id(f)
+            poses[f] = layout.pose(fid)
+            jacs[f] = layout.jacobian(fid)
+        self._poses, self._jacs = poses, jacs
+        return self
 
     @property
     def base_pose(self) -> tuple[float, float, float]:
@@ -49,19 +124,39 @@ class KinematicState:
         """Arm joint positions (rad)."""
         return self.q[self.robot.arm_slice]
 
+    def _compute(self, frame: str) -> None:
+        lay = self._layout
+        if lay is None:
+            self._poses[frame] = self.robot.pose(frame, self.q)
+            self._jacs[frame] = self.robot.jacobian(frame)
+        else:
+            fid = lay.frame_id(frame)
+            self._poses[frame] = lay.pose(fid)
+            self._jacs[frame] = lay.jacobian(fid)
+
     def pose(self, frame: str) -> np.ndarray:
         """4x4 world pose of ``frame``."""
         T = self._poses.get(frame)
         if T is None:
-            T = self._poses[frame] = self.robot.pose(frame, self.q)
-            self._jacs[frame] = self.robot.jacobian(frame)
+            self._compute(frame)
+            T = self._poses[frame]
         return T
+
+    def translation(self, frame: str) -> np.ndarray:
+        """World position (m) of ``frame``'s origin (no Jacobian computed for it)."""
+        T = self._poses.get(frame)
+        if T is not None:
+            return T[:3, 3]
+        lay = self._layout
+        if lay is None:
+            return self.pose(frame)[:3, 3]
+        return lay.data.oMf[lay.frame_id(frame)].translation
 
     def jacobian(self, frame: str) -> np.ndarray:
         """6 x nu Jacobian of ``frame`` w.r.t. ``u = [v, omega, arm]``: rows [linear; angular],
         world axes."""
         J = self._jacs.get(frame)
         if J is None:
-            self.pose(frame)
+            self._compute(frame)
             J = self._jacs[frame]
         return J

@@ -203,6 +203,10 @@ class TcpPoseTask(Task):
         self.target_twist: np.ndarray | None = None
         self.flipped = False
         self.last_error: np.ndarray | None = None
+        #: Jacobian and feed-forward rate of the last :meth:`accumulate` (for diagnostics).
+        self.last_jacobian: np.ndarray | None = None
+        self.last_feedforward: np.ndarray | None = None
+        self.last_weight: np.ndarray | None = None
 
     def set_weights(self, position_weight: float, orientation_weight: float) -> None:
         """Position (per m/s) and orientation (per rad/s) weights."""
@@ -288,6 +292,36 @@ class TcpPoseTask(Task):
         self._E = E
         return e, J
 
+    def accumulate(self, H, g, state, dt, weight_scale=1.0):
+        # The terms of Task.accumulate in the same floating-point order, with Jlog3
+        # evaluated once for the Jacobian and the feed-forward.
+        e, E, _ = self._parts(state)
+        J6 = state.jacobian(self.frame)
+        Jl = pin.Jlog3(E)
+        J = np.empty_like(J6)
+        J[:3] = J6[:3]
+        J[3:] = Jl.T @ J6[3:]
+        self._E = E
+        ff = None
+        tw = self.target_twist
+        if tw is not None:
+            ff = np.empty(6)
+            ff[:3] = tw[:3]
+            ff[3:] = Jl @ tw[3:]
+        self.last_jacobian, self.last_feedforward = J, ff
+        r = self.target_rate(e, dt, ff)
+        w = self.effective_weight(e)
+        if weight_scale != 1.0:
+            w = w * weight_scale
+        self.last_weight = w
+        A = w[:, None] * J
+        H += A.T @ A
+        g -= A.T @ (w * r)
+        if self.lm_damping:
+            we = w * e
+            return e, self.lm_damping * float(we @ we)
+        return e, 0.0
+
     def feedforward(self, state) -> np.ndarray | None:
         if self.target_twist is None:
             return None
@@ -299,12 +333,14 @@ class TcpPoseTask(Task):
     def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
         r = (-self.gain / dt) * error
         s = 1.0
+        if self.max_linear_speed is not None or self.max_angular_speed is not None:
+            r0, r1, r2, r3, r4, r5 = r.tolist()
         if self.max_linear_speed is not None:
-            n = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            n = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
             if n > self.max_linear_speed:
                 s = self.max_linear_speed / n
         if self.max_angular_speed is not None:
-            n = math.sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5])
+            n = math.sqrt(r3 * r3 + r4 * r4 + r5 * r5)
             if n * s > self.max_angular_speed:
                 s = self.max_angular_speed / n
         if s < 1.0:
@@ -468,6 +504,19 @@ class BaseCommandTask(Task):
         w = self.weight
         return w[:, None] * self.compute_jacobian(state), w * self.command, 0.0
 
+    def accumulate(self, H, g, state, dt, weight_scale=1.0):
+        # A = [diag(w) | 0]: A^T A and A^T b touch (v, omega) only.
+        if self.command is None:
+            raise ValueError("BaseCommandTask has no target: call set_target((v, omega)) first")
+        w = self.weight * weight_scale if weight_scale != 1.0 else self.weight
+        w0, w1 = float(w[0]), float(w[1])
+        c0, c1 = float(self.command[0]), float(self.command[1])
+        H[0, 0] += w0 * w0
+        H[1, 1] += w1 * w1
+        g[0] -= w0 * (w0 * c0)
+        g[1] -= w1 * (w1 * c1)
+        return np.zeros(2), 0.0
+
 
 class PostureTask(Task):
     """Arm joints towards a nominal posture: ``e = q_arm - q_nominal``, ``J = [0 | I]``.
@@ -492,6 +541,7 @@ class PostureTask(Task):
         super().__init__(weight, gain, lm_damping)
         self.max_speed = None if max_speed is None else _scalar(max_speed, "posture max_speed")
         self._J: np.ndarray | None = None
+        self._diag, self._diag_m = None, -1  # flat indices of the arm block's diagonal in H
         self.set_target(nominal)
 
     def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
@@ -518,8 +568,10 @@ class PostureTask(Task):
         w = self.weight * weight_scale
         w2 = w * w
         n = self.dim
-        idx = np.arange(H.shape[0] - n, H.shape[0])
-        H[idx, idx] += w2
+        m = H.shape[0]
+        if self._diag_m != m:
+            self._diag, self._diag_m = np.arange(m - n, m) * (m + 1), m
+        H.flat[self._diag] += w2
         g[-n:] -= w2 * self.target_rate(e, dt)
         if self.lm_damping:
             we = w * e

@@ -70,9 +70,10 @@ def test_a_far_target_saturates_the_base_and_wheel_limits(robot):
 
 
 def test_joint_position_limits_are_reached_but_not_crossed(robot):
-    """Below the floor ahead, base locked: shoulder_lift runs into its upper limit (0 rad)."""
+    """Below the floor ahead, base locked, floor rows off (they would stop the arm first):
+    shoulder_lift runs into its upper limit (0 rad)."""
     T = unreachable_targets(robot)["below_the_floor_ahead"]
-    ctrl = WholeBodyController(robot, ControllerConfig.from_dict({"limits": {"lock_base": True}}))
+    ctrl = WholeBodyController(robot, ControllerConfig.from_dict({"limits": {"lock_base": True}, "floor": None}))
     q = robot.ready()
     saw_position_limit = False
     for _ in range(500):
