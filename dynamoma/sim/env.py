@@ -53,6 +53,7 @@ from dynamoma.perception.fusion import FusionConfig
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.perception.matching import GraspMatcher
 from dynamoma.perception.objects import benchmark_objects, get_object, load_mesh
+from dynamoma.sim.collision import collision_parts
 from dynamoma.sim.evaluation import EpisodeEvaluator, EpisodeResult, HoldConfig
 from dynamoma.sim.metrics import MetricConfig
 from dynamoma.sim.motion import sample_motion
@@ -201,7 +202,7 @@ class DommEnv(gym.Env):
             w = World(
                 self.robot, get_object(name).mesh_path, physics_dt=self.scenario.physics_dt,
                 object_center=(lo + hi) / 2.0, render_size=(self.scenario.camera_width, self.scenario.camera_height),
-                hand=self.hand,
+                hand=self.hand, collision_parts=collision_parts(name),
             )
             self._worlds[name] = w
         return w

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -39,12 +40,14 @@ from dynamoma.sim.depth import RayCastCamera, housing_body
 from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, get_configuration, set_configuration
 from dynamoma.sim.scene import build_scene
 
-__all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "DEPTH_METHODS"]
+__all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "DEPTH_METHODS", "COLLISION_GROUP"]
 
 #: Name of the target object's body (its frame is the mesh file's frame).
 OBJECT_BODY = "object"
 #: Name of the mocap body that carries the object until the gripper holds it.
 HAND_BODY = "hand"
+#: Geom group of the object's collision parts: not drawn, not seen by the wrist camera.
+COLLISION_GROUP = 3
 #: How :meth:`World.render_wrist` can make depth and mask (see there).
 DEPTH_METHODS = ("raycast", "egl")
 
@@ -102,6 +105,10 @@ class World:
     ``object_center`` (mesh coordinates, m; e.g. its bounding-box centre), so that
     heights and wander describe the middle of the object whatever the mesh origin.
     :meth:`object_pose` returns the mesh frame's pose, the frame grasp annotations use.
+
+    ``collision_parts``: convex parts (each ``(n, 3)`` vertices, mesh frame, m; see
+    :mod:`dynamoma.sim.collision`) through which the object collides, the mesh then being
+    only seen and weighed; ``None`` collides through the mesh's convex hull.
     """
 
     def __init__(
@@ -115,6 +122,7 @@ class World:
         render_size: tuple[int, int] | None = None,
         hand: HandConfig = HandConfig(),
         depth_method: str = "raycast",
+        collision_parts: Sequence[np.ndarray] | None = None,
     ) -> None:
         if depth_method not in DEPTH_METHODS:
             raise ValueError(f"depth_method must be one of {DEPTH_METHODS}, got {depth_method!r}")
@@ -145,11 +153,21 @@ class World:
         spec.add_mesh(name="object_mesh", file=str(path))
         body = spec.worldbody.add_body(name=OBJECT_BODY, pos=[3.0, 0.0, 1.0])
         body.add_freejoint(name="object_free")
-        body.add_geom(
+        contact = dict(friction=[1.0, 0.02, 0.001], condim=4)
+        visual = body.add_geom(
             name="object_geom", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh",
-            density=object_density, friction=[1.0, 0.02, 0.001], rgba=[0.85, 0.45, 0.2, 1.0],
-            condim=4,
+            density=object_density, rgba=[0.85, 0.45, 0.2, 1.0], **contact,
         )
+        if collision_parts is not None:
+            # The mesh stays what is seen and what weighs; the parts are what touches.
+            visual.contype = visual.conaffinity = 0
+            for i, V in enumerate(collision_parts):
+                V = np.asarray(V, float)
+                if V.ndim != 2 or V.shape[1] != 3 or len(V) < 4 or not np.isfinite(V).all():
+                    raise ValueError(f"collision part {i} must be a finite (n >= 4, 3) vertex array, got {V.shape}")
+                spec.add_mesh(name=f"object_part{i}", uservert=V.ravel())
+                body.add_geom(name=f"object_part{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"object_part{i}",
+                              density=0.0, group=COLLISION_GROUP, rgba=[0.3, 0.6, 0.9, 0.5], **contact)
         if hand.hold_timeconst < 2 * physics_dt:
             raise ValueError(f"hold_timeconst {hand.hold_timeconst} s is below two physics steps ({2 * physics_dt} s)")
         spec.worldbody.add_body(name=HAND_BODY, mocap=True, pos=[3.0, 0.0, 1.0])
@@ -264,9 +282,9 @@ class World:
         m, d = self.model, self.data
         for i in range(d.ncon):
             c = d.contact[i]
-            if c.geom1 == self._obj_geom:
+            if m.geom_bodyid[c.geom1] == self._obj_body:
                 other, sign = m.geom_bodyid[c.geom2], -1.0  # the frame's normal points geom1 -> geom2
-            elif c.geom2 == self._obj_geom:
+            elif m.geom_bodyid[c.geom2] == self._obj_body:
                 other, sign = m.geom_bodyid[c.geom1], 1.0
             else:
                 continue
