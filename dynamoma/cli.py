@@ -139,6 +139,14 @@ def _build_grasps(args: argparse.Namespace) -> int:
     return 0
 
 
+def _build_collision(args: argparse.Namespace) -> int:
+    from dynamoma.sim.collision import build_collision
+
+    paths = build_collision(args.objects or None, folder=args.out, force=args.force)
+    print(f"{len(paths)} objects' collision parts in {paths[0].parent if paths else args.out}")
+    return 0
+
+
 def _benchmark(args: argparse.Namespace) -> int:
     import time
 
@@ -213,6 +221,21 @@ def _train_predictor(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_policy(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import replace
+
+    from dynamoma.train.stages import StageConfig, load_stage_config, train_stage
+
+    over = {"iterations": args.iterations, "seed": args.seed, "init": args.init}
+    cfg = load_stage_config(args.config, stage=args.stage, **over) if args.config else replace(
+        StageConfig(stage="teacher"), stage=args.stage, **{k: v for k, v in over.items() if v is not None})
+    out = args.out or f"out/policy/{cfg.stage}"
+    summary = train_stage(cfg, out, resume=args.resume)
+    print(json.dumps(summary, indent=1, default=str))
+    return 0
+
+
 def _eval_predictor(args: argparse.Namespace) -> int:
     from dynamoma.predict.evaluate import main as eval_main
 
@@ -255,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated presets (frontal, lateral, chasing, handover_easy, handover_hard) or "
                    "'all' = frontal,lateral,chasing, the paper's three (the default)")
     s.add_argument("--controller", default="reactive",
-                   help="one or more of reactive, lin, kf, oracle, dynamoma (comma-separated)")
+                   help="one or more of reactive, lin, kf, oracle, dynamoma, dynamoma-rl (comma-separated)")
     s.add_argument("--trials", type=int, default=200, help="trials per setting and controller")
     s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets (not with --setting)")
     s.add_argument("--seed-offset", type=int, default=None,
@@ -287,6 +310,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=1)
     s.set_defaults(func=_build_grasps)
+    s = sub.add_parser("build-collision", help="convex decomposition of YCB objects into collision parts (CoACD)")
+    s.add_argument("objects", nargs="*", help="object names (default: both benchmark splits)")
+    s.add_argument("--out", help="folder (default: the package's shipped folder dynamoma/sim/data/collision)")
+    s.add_argument("--force", action="store_true", help="rebuild files that exist")
+    s.set_defaults(func=_build_collision)
     s = sub.add_parser("collect", help="collect training sequences for the grasp-trajectory predictor")
     s.add_argument("--out", default="out/predictor_data", help="folder for train/val/test .npz files")
     s.add_argument("--setting", default="all", help="comma-separated settings or 'all' (the 3 DOMM settings + 2 handovers)")
@@ -314,6 +342,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--num-modes", type=int, help="K (anchors)")
     s.set_defaults(func=_train_predictor)
 
+    s = sub.add_parser("train-policy", help="train the whole-body RL policy: teacher, student (DAgger) or finetune")
+    s.add_argument("--stage", required=True, choices=["teacher", "student", "finetune"])
+    s.add_argument("--config", help="a TOML file of StageConfig fields ([env], [policy], [reward], [ppo] tables)")
+    s.add_argument("--out", help="run folder (default: out/policy/STAGE)")
+    s.add_argument("--init", help="the previous stage's run folder (student: the teacher's; finetune: the student's)")
+    s.add_argument("--iterations", type=int, help="training iterations (overrides the config)")
+    s.add_argument("--seed", type=int, help="seed (overrides the config)")
+    s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    s.set_defaults(func=_train_policy)
+
     s = sub.add_parser("eval-predictor", help="offline evaluation of the predictors on the test split")
     s.add_argument("--data", default="out/predictor_data/test.npz")
     s.add_argument("--checkpoint", action="append", help="learned predictor checkpoint(s) (default: the committed one)")
@@ -329,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, FileNotFoundError, FileExistsError, KeyError) as exc:
         print(f"dynamoma {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -3,8 +3,10 @@ imports, so they drive a real robot given the same observation)."""
 
 from dynamoma.agents.diffusion import DynamomaAgent
 from dynamoma.agents.model_based import AGENTS, CloseRule, GraspAgent, ObjectTracker, make_agent
+from dynamoma.agents.rl import RLAgent
 
-# The learned predictor's agent (torch is imported only when one is built).
+# The learned agents (torch is imported only when one is built).
 AGENTS[DynamomaAgent.name] = DynamomaAgent
+AGENTS[RLAgent.name] = RLAgent
 
-__all__ = ["AGENTS", "CloseRule", "GraspAgent", "ObjectTracker", "make_agent"]
+__all__ = ["AGENTS", "CloseRule", "GraspAgent", "ObjectTracker", "RLAgent", "make_agent"]

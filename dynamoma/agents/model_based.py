@@ -241,6 +241,12 @@ class GraspAgent:
         self._hold_target: np.ndarray | None = None
         self.last_target: np.ndarray | None = None
         self.last_alpha = 1.0
+        # What the last act() knew (the policy's inputs, see dynamoma.policy.features).
+        self.last_mode = "search"  # search | approach | closing | lift | reopen
+        self.last_g_cur: np.ndarray | None = None
+        self.last_g_star: np.ndarray | None = None
+        self.last_trajectory: np.ndarray | None = None
+        self.last_rule_close = False
 
     # ------------------------------------------------------------------ estimates
     def current_grasp(self, obs: dict, T_obj: np.ndarray) -> np.ndarray | None:
@@ -281,13 +287,19 @@ class GraspAgent:
         self._tcp_prev = (t, T_tcp[:3, 3].copy())
         self._openings.append(float(obs["q"][-1]))
         T_obj = self.tracker.update(obs)
+        self.last_g_cur = self.last_g_star = self.last_trajectory = None
+        self.last_rule_close = False
+        self.last_mode = self.phase
         if self.phase in ("closing", "lift"):
             return self._after_close(obs, info, T_obj, t)
         if self.phase == "reopen" and t - self._phase_since >= self.reopen_time:
             self._set_phase("approach", t)
+        self.last_mode = self.phase
         if T_obj is None:
+            self.last_mode = "search"
             return self._search(obs)
         g_cur = self.current_grasp(obs, T_obj)
+        self.last_g_cur = g_cur
         # The observed centre, moved with the estimate.
         T_seen = np.asarray(obs["object_pose"], float)
         p_center = T_obj[:3, :3] @ (T_seen[:3, :3].T @ (obs["object_position"] - T_seen[:3, 3])) + T_obj[:3, 3]
@@ -304,7 +316,8 @@ class GraspAgent:
             # Where the grasp will be, and where the tcp will be, when the fingers meet it.
             tc = self.close_rule.close_time
             g_then = _interpolate(traj, g_cur, self.dt, tc)
-            close = self.close_rule.update(T_tcp, self.tcp_velocity, target, pose9_to_matrix(g_then))
+            close = self.last_rule_close = self.close_rule.update(T_tcp, self.tcp_velocity, target,
+                                                                  pose9_to_matrix(g_then))
             if close:
                 self._set_phase("closing", t)
         # Near the grasp the gripper itself keeps the object in view; the gaze task would
@@ -326,6 +339,7 @@ class GraspAgent:
             d = float(np.linalg.norm(T_tcp[:3, 3] - g_cur[:3]))
             s = float(np.clip(d / self.anticipation.d_near, 0.0, 1.0)) if self.anticipation.d_near > 0 else 1.0
             g_star = g_cur + s * (g_star - g_cur)
+        self.last_g_star, self.last_trajectory = g_star, traj
         T_star = pose9_to_matrix(g_star)
         # Feed-forward: the grasp's velocity, from the first predicted step.
         twist = np.zeros(6)
@@ -393,6 +407,14 @@ class GraspAgent:
         target = base @ Rz @ invert_transform(base) @ T_tcp
         self.last_target = target
         return {"tcp_target": target, "base_command": np.array([0.0, omega]), "close": False}
+
+    def override_close(self, close: bool, t: float) -> None:
+        """Make the close decision of the last :meth:`act` ``close`` (a policy overriding
+        the close rule): start closing now, or cancel a close the rule just began."""
+        if close and self.phase in ("approach", "reopen"):
+            self._set_phase("closing", t)
+        elif not close and self.phase == "closing" and self._phase_since == t:
+            self._set_phase("approach", t)
 
     def _set_phase(self, phase: str, t: float) -> None:
         self.phase, self._phase_since = phase, t

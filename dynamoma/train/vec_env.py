@@ -1,0 +1,372 @@
+"""A vectorised DOMM training environment in rsl-rl's ``VecEnv`` interface.
+
+``num_envs`` episode slots, split over ``workers`` processes (0: in this process), step
+together. Each slot is a :class:`~dynamoma.sim.env.DommEnv` per training setting (sharing
+one set of worlds), driven by an :class:`~dynamoma.agents.rl.RLAgent` whose policy is the
+learner: the slot's base agent computes its targets, the learner's action (one row of the
+batch) is decoded onto them, the env steps, the reward (:mod:`dynamoma.train.rewards`)
+is computed, and a finished episode is reset at once (rsl-rl's convention).
+
+Episodes are seeded: slot ``i``'s ``k``-th episode is global episode ``e = i + k *
+num_envs``, with seed ``seed + e`` and setting ``settings[e % len(settings)]``; its object
+is the ``k``-th (cyclically) of the slot's share ``objects[i % n :: num_envs]`` (``n`` the
+number of objects), so all objects are trained on and each slot builds only the worlds
+of its share. The same ``seed`` gives the same episodes whatever ``workers`` is.
+
+Observation groups (a ``TensorDict`` of flat float32 rows): those of
+:class:`~dynamoma.policy.features.FeatureBuilder` (``prop``, ``grasp``, ``pred``, ``vis``
+as switched on) and, with ``privileged=True``, ``privileged``
+(:mod:`dynamoma.train.privileged`). ``extras["log"]`` has the mean reward terms of the
+step and, over the episodes that ended, HoldSR and their outcomes; ``extras["time_outs"]``
+marks the episodes cut at their step limit.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TrainEnvConfig", "DommVecEnv", "EnvSlots"]
+
+#: Outcomes counted in the logs.
+OUTCOMES = ("held", "dropped", "not_lifted", "no_grip", "no_close")
+
+
+@dataclass(frozen=True)
+class TrainEnvConfig:
+    """What the training episodes are: ``settings`` (DOMM presets), ``objects`` (a split
+    name or names), ``num_envs`` slots over ``workers`` processes, ``seed`` of the first
+    episode (training seeds start at 100,000: far from the benchmark's 0..199 and the
+    tuning seeds 1000..1049), ``episode_steps`` (the preset's limit if ``None``),
+    ``grasp_source``, ``privileged`` (add the teacher's group), ``scenario`` (field
+    overrides applied to every preset, e.g. training simplifications)."""
+
+    settings: tuple[str, ...] = ("frontal", "lateral", "chasing", "handover_easy", "handover_hard")
+    objects: str | tuple[str, ...] = "train"
+    num_envs: int = 16
+    workers: int = 2
+    seed: int = 100_000
+    episode_steps: int | None = 600
+    grasp_source: str = "annotations"
+    privileged: bool = True
+    scenario: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.num_envs < 1 or self.workers < 0:
+            raise ValueError(f"need num_envs >= 1 and workers >= 0, got {self.num_envs}, {self.workers}")
+        if not self.settings:
+            raise ValueError("TrainEnvConfig.settings is empty")
+
+
+# ---------------------------------------------------------------------- one process's slots
+class EnvSlots:
+    """The slots ``indices`` of a training run, stepped in this process."""
+
+    def __init__(self, cfg: TrainEnvConfig, policy_cfg, reward_cfg, indices: list[int]) -> None:
+        from dynamoma.agents.rl import RLAgent
+        from dynamoma.sim.env import DommEnv
+        from dynamoma.sim.scenarios import preset
+
+        self.cfg, self.policy_cfg, self.reward_cfg, self.indices = cfg, policy_cfg, reward_cfg, list(indices)
+        objects = cfg.objects if isinstance(cfg.objects, str) else tuple(cfg.objects)
+        self.objects = DommEnv._object_list(replace(preset(cfg.settings[0]), objects=objects))
+        self.slots = []
+        for i in self.indices:
+            envs, worlds, matchers = {}, {}, {}
+            for s in cfg.settings:
+                over = dict(cfg.scenario)
+                if cfg.episode_steps is not None:
+                    over["episode_steps"] = cfg.episode_steps
+                sc = replace(preset(s), objects=tuple(self.objects), **over)
+                env = DommEnv(sc, grasp_source=cfg.grasp_source)
+                env._worlds, env._matchers = worlds, matchers  # one world per object, shared by the settings
+                envs[s] = env
+            agent = RLAgent(policy=_no_policy, config=policy_cfg)
+            share = self.objects[i % len(self.objects)::cfg.num_envs]
+            self.slots.append({"index": i, "envs": envs, "agent": agent, "episode": -1, "objects": share})
+        self.horizon = self.slots[0]["agent"].horizon
+        self.dims = self.slots[0]["agent"].features.dims()
+        if cfg.privileged:
+            from dynamoma.train.privileged import privileged_dim
+
+            self.dims["privileged"] = privileged_dim(self.horizon)
+        self._obs: list[dict[str, np.ndarray]] = [None] * len(self.slots)  # type: ignore[list-item]
+        for k in range(len(self.slots)):
+            self._reset(k)
+
+    # -------------------------------------------------------------- episodes
+    def _reset(self, k: int) -> None:
+        slot = self.slots[k]
+        slot["episode"] += 1
+        e = int(slot["index"]) + slot["episode"] * self.cfg.num_envs
+        setting = self.cfg.settings[e % len(self.cfg.settings)]
+        env = slot["env"] = slot["envs"][setting]
+        share = slot["objects"]
+        obs, info = env.reset(seed=self.cfg.seed + e, options={"object": share[slot["episode"] % len(share)]})
+        slot["agent"].reset()
+        slot["prev_action"] = None
+        slot["last_mode"] = "search"
+        slot["steps"] = 0
+        self._observe(k, obs, info)
+
+    def _observe(self, k: int, obs: dict, info: dict) -> None:
+        slot = self.slots[k]
+        agent = slot["agent"]
+        feats = dict(agent.observe(obs))
+        slot["info"], slot["obs"] = info, obs
+        if self.cfg.privileged or self.reward_cfg.target == "true":
+            from dynamoma.train.privileged import privileged_features, reference_pose, true_grasp
+
+            b = agent.base
+            slot["true"] = true_grasp(slot["env"], info, reference_pose(obs, b.last_g_cur), self.horizon, b.dt)
+            if self.cfg.privileged:
+                feats["privileged"] = privileged_features(obs, info, slot["true"], slot["env"].scenario.control_dt)
+        self._obs[k] = feats
+
+    def restart(self, episodes: dict[int, int] | None = None) -> dict[str, np.ndarray]:
+        """End every episode and start each slot's next one (``episodes``: slot index ->
+        the episode counter to continue from, for a resume); the new observations."""
+        for k, slot in enumerate(self.slots):
+            if episodes is not None:
+                slot["episode"] = int(episodes[slot["index"]]) - 1
+            self._reset(k)
+        return self.observations()
+
+    def counters(self) -> dict[int, int]:
+        """Slot index -> the episode it is in."""
+        return {s["index"]: s["episode"] for s in self.slots}
+
+    def observations(self) -> dict[str, np.ndarray]:
+        return {g: np.stack([o[g] for o in self._obs]) for g in self.dims}
+
+    # -------------------------------------------------------------- stepping
+    def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict]:
+        from dynamoma.train.rewards import step_reward
+
+        n = len(self.slots)
+        rewards, dones, timeouts = np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
+        terms: dict[str, float] = {}
+        ended: list[str] = []
+        for k, slot in enumerate(self.slots):
+            agent, env = slot["agent"], slot["env"]
+            a = agent.decoder.clip(actions[k])
+            obs, _, terminated, truncated, info = env.step(agent.apply(a))
+            slot["steps"] += 1
+            prev_mode = agent.base.last_mode
+            self._observe(k, obs, info)
+            b = agent.base
+            active = b.last_mode in ("approach", "closing")
+            if self.reward_cfg.target == "true":
+                g_star = slot["true"].target(obs["tcp_pose"][:3, 3], self.reward_cfg.anticipation)
+            else:
+                g_star = b.last_g_star
+            empty = b.last_mode == "reopen" and prev_mode in ("closing", "lift")
+            outcome = info["result"].outcome if "result" in info else None
+            r = step_reward(self.reward_cfg, obs["tcp_pose"], g_star, active, a, slot["prev_action"], outcome, empty)
+            slot["prev_action"] = a
+            rewards[k] = r.total
+            for name in ("fut", "hold", "time", "action_rate", "failure"):
+                terms[name] = terms.get(name, 0.0) + getattr(r, name) / n
+            if terminated or truncated:
+                dones[k], timeouts[k] = True, truncated and not terminated
+                ended.append(outcome or "no_close")
+                self._reset(k)
+        log = {f"/reward/{k}": v for k, v in terms.items()}
+        return self.observations(), rewards, dones, timeouts, {"log": log, "outcomes": ended}
+
+
+def _no_policy(features: dict) -> np.ndarray:
+    raise RuntimeError("training slots take their actions from the learner")
+
+
+# ---------------------------------------------------------------------- worker processes
+def _worker(conn, cfg, policy_cfg, reward_cfg, indices) -> None:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+        slots = EnvSlots(cfg, policy_cfg, reward_cfg, indices)
+        conn.send(("ready", slots.dims, slots.horizon, slots.observations()))
+    except Exception as e:  # reported to the parent, which raises it
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+        return
+    while True:
+        msg, payload = conn.recv()
+        if msg == "close":
+            break
+        try:
+            if msg == "step":
+                conn.send(("ok", slots.step(payload)))
+            elif msg == "restart":
+                conn.send(("ok", (slots.restart(payload), slots.counters())))
+            else:
+                raise ValueError(f"unknown message {msg!r}")
+        except Exception as e:
+            import traceback
+
+            conn.send(("error", traceback.format_exc()))
+            raise SystemExit(1) from e
+
+
+class DommVecEnv:
+    """rsl-rl ``VecEnv`` over :class:`EnvSlots` (module docstring). ``policy_cfg``: a
+    :class:`~dynamoma.policy.config.PolicyConfig`; ``reward_cfg``: a
+    :class:`~dynamoma.train.rewards.RewardConfig`."""
+
+    num_actions = 9
+
+    def __init__(self, cfg: TrainEnvConfig, policy_cfg, reward_cfg, device: str = "cpu") -> None:
+        import torch
+
+        from dynamoma.policy.actions import ACTION_DIM
+
+        self.cfg, self.policy_cfg, self.reward_cfg, self.device = cfg, policy_cfg, reward_cfg, device
+        self.num_envs, self.num_actions = cfg.num_envs, ACTION_DIM
+        self.max_episode_length = int(cfg.episode_steps or 900)
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
+        w = min(cfg.workers, cfg.num_envs)
+        self._chunks = [[int(i) for i in c] for c in np.array_split(np.arange(cfg.num_envs), max(w, 1))]
+        self._local: EnvSlots | None = None
+        self._conns = []
+        self._procs = []
+        if w == 0:
+            self._local = EnvSlots(cfg, policy_cfg, reward_cfg, self._chunks[0])
+            self.dims, self.horizon = self._local.dims, self._local.horizon
+            obs = [self._local.observations()]
+        else:
+            ctx = mp.get_context("forkserver")
+            for chunk in self._chunks:
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=_worker, args=(child, cfg, policy_cfg, reward_cfg, chunk), daemon=True)
+                p.start()
+                self._conns.append(parent)
+                self._procs.append(p)
+            obs = []
+            for c in self._conns:
+                msg = self._recv(c)
+                self.dims, self.horizon = msg[1], msg[2]
+                obs.append(msg[3])
+        self._obs = self._merge(obs)
+        self.episodes = 0
+        self.outcomes = {o: 0 for o in OUTCOMES}
+        self._counters = {i: 0 for i in range(self.num_envs)}
+        self.reset_stats()
+
+    # -------------------------------------------------------------- bookkeeping
+    def reset_stats(self) -> None:
+        """Start a new window for :meth:`stats`."""
+        self._win = {"steps": 0, "reward": 0.0, "ended": [], "t0": time.perf_counter()}
+
+    def stats(self) -> dict[str, float]:
+        """Since :meth:`reset_stats`: env steps/s, mean reward per step, episodes ended,
+        their HoldSR and outcome fractions."""
+        w = self._win
+        ended = w["ended"]
+        out = {"env_steps_per_s": w["steps"] / max(time.perf_counter() - w["t0"], 1e-9),
+               "reward": w["reward"] / max(w["steps"], 1), "episodes": len(ended)}
+        if ended:
+            out["hold_rate"] = sum(o == "held" for o in ended) / len(ended)
+            out.update({o: sum(x == o for x in ended) / len(ended) for o in OUTCOMES})
+        return out
+
+    def restart_all(self, episodes: dict[int, int] | None = None) -> None:
+        """End every episode now (not counted in the stats) and start the next ones."""
+        if self._local is not None:
+            parts, counters = [self._local.restart(episodes)], self._local.counters()
+        else:
+            for c in self._conns:
+                c.send(("restart", episodes))
+            replies = [self._recv(c)[1] for c in self._conns]
+            parts = [r[0] for r in replies]
+            counters = {k: v for r in replies for k, v in r[1].items()}
+        self._counters = counters
+        self._obs = self._merge(parts)
+        self.episode_length_buf.zero_()
+
+    def snapshot(self) -> dict:
+        """What :meth:`restore` needs to continue the episode sequence (after a restart)."""
+        return {"counters": dict(self._counters), "episodes": self.episodes, "outcomes": dict(self.outcomes)}
+
+    def restore(self, snap: dict) -> None:
+        self.restart_all({int(k): int(v) for k, v in snap["counters"].items()})
+        self.episodes, self.outcomes = int(snap["episodes"]), dict(snap["outcomes"])
+
+    def _recv(self, conn):
+        try:
+            msg = conn.recv()
+        except EOFError:
+            raise RuntimeError("a training-env worker died (see its traceback above)") from None
+        if msg[0] == "error":
+            raise RuntimeError(f"training-env worker failed:\n{msg[1]}")
+        return msg
+
+    def _merge(self, parts: list[dict[str, np.ndarray]]):
+        import torch
+        from tensordict import TensorDict
+
+        return TensorDict({g: torch.from_numpy(np.concatenate([p[g] for p in parts]).astype(np.float32))
+                           for g in self.dims}, batch_size=[self.num_envs])
+
+    def get_observations(self):
+        return self._obs
+
+    def step(self, actions):
+        import torch
+
+        a = actions.detach().cpu().numpy().astype(float)
+        if not np.isfinite(a).all():
+            raise ValueError("the learner produced a non-finite action")
+        if self._local is not None:
+            results = [self._local.step(a)]
+        else:
+            for c, chunk in zip(self._conns, self._chunks):
+                c.send(("step", a[chunk]))
+            results = [self._recv(c)[1] for c in self._conns]
+        self._obs = self._merge([r[0] for r in results])
+        rew = torch.from_numpy(np.concatenate([r[1] for r in results]).astype(np.float32))
+        dones = torch.from_numpy(np.concatenate([r[2] for r in results]))
+        timeouts = torch.from_numpy(np.concatenate([r[3] for r in results]).astype(np.float32))
+        self.episode_length_buf += 1
+        self.episode_length_buf[dones] = 0
+        log: dict[str, Any] = {}
+        w = [len(c) / self.num_envs for c in self._chunks]
+        for r, wi in zip(results, w):
+            for k, v in r[4]["log"].items():
+                log[k] = log.get(k, 0.0) + wi * v
+        ended = [o for r in results for o in r[4]["outcomes"]]
+        self._win["steps"] += self.num_envs
+        self._win["reward"] += float(rew.sum())
+        self._win["ended"] += ended
+        if ended:
+            self.episodes += len(ended)
+            for o in ended:
+                self.outcomes[o] = self.outcomes.get(o, 0) + 1
+            log["/episode/hold_rate"] = sum(o == "held" for o in ended) / len(ended)
+            for o in OUTCOMES:
+                log[f"/episode/{o}"] = sum(x == o for x in ended) / len(ended)
+        return self._obs, rew, dones.to(torch.long), {"log": log, "time_outs": timeouts}
+
+    def close(self) -> None:
+        for c in self._conns:
+            try:
+                c.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self._procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+        self._conns, self._procs = [], []
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+

@@ -1,0 +1,63 @@
+"""The vectorised training env and the stage runner: seeded, resumable, exact."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dynamoma.policy.checkpoint import load_policy
+from dynamoma.policy.config import PolicyConfig
+from dynamoma.train.rewards import RewardConfig
+from dynamoma.train.stages import StageConfig, train_stage
+from dynamoma.train.vec_env import DommVecEnv, TrainEnvConfig
+
+EASY = TrainEnvConfig(num_envs=2, workers=0, episode_steps=60, objects=("055_baseball", "017_orange"),
+                      settings=("frontal", "lateral"))
+
+
+def _rollout(cfg, steps=25, seed=0):
+    env = DommVecEnv(cfg, PolicyConfig(), RewardConfig())
+    rng = np.random.default_rng(seed)
+    obs = [env.get_observations().clone()]
+    rews = []
+    for _ in range(steps):
+        o, r, d, ex = env.step(torch.from_numpy(rng.uniform(-1, 1, (cfg.num_envs, 9)).astype(np.float32)))
+        obs.append(o.clone())
+        rews.append(r.clone())
+    env.close()
+    return obs, torch.stack(rews), env.dims
+
+
+def test_same_seed_same_rollout_in_process_and_in_workers():
+    a_obs, a_rew, dims = _rollout(EASY)
+    b_obs, b_rew, _ = _rollout(replace(EASY, workers=1))
+    assert set(dims) == {"prop", "grasp", "pred", "privileged"}
+    assert torch.equal(a_rew, b_rew)
+    for x, y in zip(a_obs, b_obs):
+        for g in dims:
+            assert torch.equal(x[g], y[g]), g
+    c_obs, _, _ = _rollout(replace(EASY, seed=EASY.seed + 7))
+    assert not torch.equal(a_obs[1]["prop"], c_obs[1]["prop"])  # another seed, other episodes
+
+
+def _stage(iterations):
+    return StageConfig(stage="teacher", iterations=iterations, steps_per_env=8, save_every=1, env=EASY,
+                       policy=PolicyConfig())
+
+
+def test_resume_reaches_the_uninterrupted_weights(tmp_path):
+    full = train_stage(_stage(2), tmp_path / "full", progress=False)
+    train_stage(_stage(1), tmp_path / "cut", progress=False)
+    resumed = train_stage(_stage(2), tmp_path / "cut", resume=True, progress=False)
+    assert full["iterations"] == resumed["iterations"] == 2
+    a = load_policy(tmp_path / "full" / "policy.pt").model.state_dict()
+    b = load_policy(tmp_path / "cut" / "policy.pt").model.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    curve = json.loads((tmp_path / "full" / "curve.json").read_text())
+    assert [c["iteration"] for c in curve] == [1, 2] and (tmp_path / "full" / "curve.png").is_file()
+    with pytest.raises(FileExistsError):
+        train_stage(_stage(2), tmp_path / "full", progress=False)
+    with pytest.raises(ValueError, match="steps_per_env"):
+        train_stage(replace(_stage(3), steps_per_env=4), tmp_path / "full", resume=True, progress=False)
