@@ -99,23 +99,24 @@ class KalmanFilterPredictor:
 
     def _filter(self, times, meas, q_acc, r_meas):
         """One 3-D constant-velocity filter over H x 3 measurements (positions, or rotation
-        vectors); returns the filtered value and rate at the last time."""
-        x = meas[0].copy()
-        v = np.zeros(3)
-        P = np.diag([r_meas**2] * 3 + [1.0] * 3)
-        I3 = np.eye(3)
+        vectors); returns the filtered value and rate at the last time.
+
+        The three axes share the model and the noises, so the 6 x 6 covariance stays
+        ``kron(P2, I3)``: the filter runs on the 2 x 2 ``P2`` with a (2, 3) state [value;
+        rate], the same numbers as the full filter (up to rounding) at a fraction of the cost.
+        """
+        s = np.stack([meas[0], np.zeros(3)])
+        P = np.array([[r_meas**2, 0.0], [0.0, 1.0]])
+        r2, q2 = r_meas**2, q_acc**2
         for k in range(1, len(times)):
             h = times[k] - times[k - 1]
-            F = np.block([[I3, h * I3], [np.zeros((3, 3)), I3]])
-            Q = q_acc**2 * np.block([[h**3 / 3 * I3, h**2 / 2 * I3], [h**2 / 2 * I3, h * I3]])
-            s = F @ np.concatenate([x, v])
-            P = F @ P @ F.T + Q
-            S = P[:3, :3] + r_meas**2 * I3
-            K = P[:, :3] @ np.linalg.inv(S)
-            s = s + K @ (meas[k] - s[:3])
-            P = P - K @ P[:3, :]  # (I - K H) P with H = [I 0]
-            x, v = s[:3], s[3:]
-        return x, v
+            F = np.array([[1.0, h], [0.0, 1.0]])
+            s = F @ s
+            P = F @ P @ F.T + q2 * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+            K = P[:, 0] / (P[0, 0] + r2)
+            s = s + K[:, None] * (meas[k] - s[0])
+            P = P - np.outer(K, P[0])  # (I - K H) P with H = [1 0]
+        return s[0], s[1]
 
     def predict(self, history: History) -> Prediction:
         _check(history)
