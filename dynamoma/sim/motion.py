@@ -175,6 +175,14 @@ class ObjectMotion:
         """4x4 world pose of the object at ``t`` seconds."""
         return make_transform(self.rotation(t), self.position(float(t)))
 
+    def poses(self, times: np.ndarray) -> np.ndarray:
+        """4x4 world poses (n, 4, 4) at the ``n`` times ``times`` (s), in one call."""
+        t = np.asarray(times, dtype=float).reshape(-1)
+        T = np.tile(np.eye(4), (len(t), 1, 1))
+        T[:, :3, :3] = so3_exp(self.spin_axis[None, :] * (self.spin_rate * t)[:, None]) @ self.R0
+        T[:, :3, 3] = self.position(t)
+        return T
+
     def velocity(self, t: float | np.ndarray, h: float = 1e-4) -> np.ndarray:
         """Linear velocity (m/s, world) by central differences of :meth:`position`."""
         t = np.asarray(t, dtype=float)

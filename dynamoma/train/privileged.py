@@ -27,44 +27,49 @@ def privileged_dim(horizon: int) -> int:
 
 
 class TrueGrasp:
-    """The true grasp now (9, world) and its true future (horizon x 9, world)."""
+    """The true grasp now (9, world), its true future (horizon x 9, world), and the object's
+    true linear and angular velocity now (3 + 3, world; zero once the hand let go, when
+    the motion no longer moves it)."""
 
-    def __init__(self, now: np.ndarray, future: np.ndarray) -> None:
-        self.now, self.future = now, future
+    def __init__(self, now: np.ndarray, future: np.ndarray, velocity: np.ndarray, index: int) -> None:
+        self.now, self.future, self.velocity, self.index = now, future, velocity, index
 
     def target(self, p_tcp: np.ndarray, cfg: AnticipationConfig = AnticipationConfig()) -> np.ndarray:
         """The true anticipation target ``g*`` (paper eqs. alpha, weights, target)."""
         return anticipation_target(p_tcp, self.now, self.future, cfg)[0]
 
 
-def true_grasp(env, info: dict, reference: np.ndarray, horizon: int, dt: float) -> TrueGrasp:
+def true_grasp(env, info: dict, reference: np.ndarray | None, horizon: int, dt: float, index: int | None = None,
+               dt_velocity: float = 0.02) -> TrueGrasp:
     """The annotated grasp of ``env``'s object nearest to ``reference`` (4x4, world) on the
-    true pose, and its future along the true motion."""
+    true pose (or annotation ``index``, to skip the search), its future along the true
+    motion at ``dt``, ``2 dt``, ... and the object's velocity (central differences over
+    ``dt_velocity`` s)."""
     T_obj = np.asarray(info["true_object_pose"], float)
     matcher = env.matcher(info["object"])
-    m = matcher.match(reference, T_obj)
-    g_obj = matcher.grasps.transforms[max(m.index, 0)] if len(matcher) else invert_transform(T_obj) @ reference
+    if index is None:
+        index = max(matcher.match(reference, T_obj).index, 0) if len(matcher) else -1
+    g_obj = matcher.grasps.transforms[index] if index >= 0 else invert_transform(T_obj) @ reference
     motion, t = info["motion"], float(info["time"])
-    offset = invert_transform(motion.pose(t)) @ T_obj  # motion (centre) frame -> mesh frame
-    future = np.stack([motion.pose(t + dt * j) @ offset @ g_obj for j in range(1, horizon + 1)])
-    return TrueGrasp(matrix_to_pose9(T_obj @ g_obj), matrix_to_pose9(future))
+    times = np.r_[t, t - dt_velocity, t + dt_velocity, t + dt * np.arange(1, horizon + 1)]
+    M = motion.poses(times)
+    offset = invert_transform(M[0]) @ T_obj  # motion (centre) frame -> mesh frame
+    future = M[3:] @ (offset @ g_obj)
+    if info.get("object_held_by_hand", True):
+        vel = np.r_[(M[2, :3, 3] - M[1, :3, 3]), so3_log(M[2, :3, :3] @ M[1, :3, :3].T)] / (2 * dt_velocity)
+    else:
+        vel = np.zeros(6)
+    return TrueGrasp(matrix_to_pose9(T_obj @ g_obj), matrix_to_pose9(future), vel, index)
 
 
-def privileged_features(obs: dict, info: dict, grasp: TrueGrasp, dt: float = 0.02) -> np.ndarray:
+def privileged_features(obs: dict, info: dict, grasp: TrueGrasp) -> np.ndarray:
     """The privileged group (module docstring), float32."""
     q = np.asarray(obs["q"], float)
     R_bw = base_frame(q)[:3, :3].T
     p_tcp = np.asarray(obs["tcp_pose"], float)[:3, 3]
     T_obj = np.asarray(info["true_object_pose"], float)
-    motion, t = info["motion"], float(info["time"])
-    if info.get("object_held_by_hand", True):
-        T0, T1 = motion.pose(t - dt), motion.pose(t + dt)
-        v = (T1[:3, 3] - T0[:3, 3]) / (2 * dt)
-        w = so3_log(T1[:3, :3] @ T0[:3, :3].T) / (2 * dt)
-    else:  # let go: physics moves it, and the teacher sees it at rest in its plan
-        v, w = np.zeros(3), np.zeros(3)
     out = np.concatenate([
-        _relative(matrix_to_pose9(T_obj), R_bw, p_tcp), R_bw @ v, R_bw @ w,
+        _relative(matrix_to_pose9(T_obj), R_bw, p_tcp), R_bw @ grasp.velocity[:3], R_bw @ grasp.velocity[3:],
         _relative(grasp.now, R_bw, p_tcp), _relative(grasp.future, R_bw, p_tcp).ravel(),
         [float(bool(info.get("object_held_by_hand", True)))],
     ])

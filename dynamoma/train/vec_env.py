@@ -33,6 +33,8 @@ import numpy as np
 
 __all__ = ["TrainEnvConfig", "DommVecEnv", "EnvSlots"]
 
+#: Control steps between searches of the annotated grasp nearest to the base agent's grasp.
+MATCH_EVERY = 5
 #: Outcomes counted in the logs.
 OUTCOMES = ("held", "dropped", "not_lifted", "no_grip", "no_close")
 
@@ -110,8 +112,7 @@ class EnvSlots:
         obs, info = env.reset(seed=self.cfg.seed + e, options={"object": share[slot["episode"] % len(share)]})
         slot["agent"].reset()
         slot["prev_action"] = None
-        slot["last_mode"] = "search"
-        slot["steps"] = 0
+        slot["true"] = None
         self._observe(k, obs, info)
 
     def _observe(self, k: int, obs: dict, info: dict) -> None:
@@ -123,9 +124,17 @@ class EnvSlots:
             from dynamoma.train.privileged import privileged_features, reference_pose, true_grasp
 
             b = agent.base
-            slot["true"] = true_grasp(slot["env"], info, reference_pose(obs, b.last_g_cur), self.horizon, b.dt)
+            # The nearest annotation moves little between steps: search it every
+            # MATCH_EVERY steps, and whenever the base agent's grasp appears or goes.
+            has = b.last_g_cur is not None
+            keep = slot.get("true") is not None and slot["match_age"] < MATCH_EVERY and slot["had_grasp"] == has
+            slot["true"] = true_grasp(slot["env"], info, reference_pose(obs, b.last_g_cur), self.horizon, b.dt,
+                                      index=slot["true"].index if keep else None,
+                                      dt_velocity=slot["env"].scenario.control_dt)
+            slot["match_age"] = slot["match_age"] + 1 if keep else 1
+            slot["had_grasp"] = has
             if self.cfg.privileged:
-                feats["privileged"] = privileged_features(obs, info, slot["true"], slot["env"].scenario.control_dt)
+                feats["privileged"] = privileged_features(obs, info, slot["true"])
         self._obs[k] = feats
 
     def restart(self, episodes: dict[int, int] | None = None) -> dict[str, np.ndarray]:
@@ -156,7 +165,6 @@ class EnvSlots:
             agent, env = slot["agent"], slot["env"]
             a = agent.decoder.clip(actions[k])
             obs, _, terminated, truncated, info = env.step(agent.apply(a))
-            slot["steps"] += 1
             prev_mode = agent.base.last_mode
             self._observe(k, obs, info)
             b = agent.base
