@@ -30,6 +30,15 @@ def _static(steps=400, objects=OBJECTS):
     )
 
 
+def _agent(name):
+    """An agent by name; ``dynamoma-rl`` with a fixed small residual (no trained weights)."""
+    if name == "dynamoma-rl":
+        from dynamoma.agents.rl import RLAgent
+
+        return RLAgent(policy=lambda f: np.full(9, 0.1))
+    return make_agent(name)
+
+
 def _run(env, agent, seed, use_info=True):
     obs, info = env.reset(seed=seed)
     agent.reset()
@@ -97,7 +106,7 @@ def test_agents_need_no_info(cache):
     sc = preset("frontal").replace(objects=OBJECTS[:1], episode_steps=120, start_distance=(1.4, 1.5))
     env = DommEnv(sc, grasp_source="annotations", cache_dir=cache)
     for name in sorted(set(AGENTS) - {"oracle", "dynamoma"}) + ["dynamoma"]:
-        (r1, t1), (r2, t2) = (_run(env, make_agent(name), seed=1, use_info=u) for u in (True, False))
+        (r1, t1), (r2, t2) = (_run(env, _agent(name), seed=1, use_info=u) for u in (True, False))
         # equal up to rounding (torch and numpy may round the last bit differently)
         assert np.abs(t1 - t2).max() < 1e-6 and r1.outcome == r2.outcome, name
     with pytest.raises(ValueError, match="info"):
@@ -136,7 +145,7 @@ def test_every_controller_runs_closed_loop(cache, setting):
     sc = preset(setting).replace(objects=OBJECTS[:1], episode_steps=40)
     env = DommEnv(sc, grasp_source="annotations", cache_dir=cache)
     for name in AGENTS:
-        r, targets = _run(env, make_agent(name), seed=1)
+        r, targets = _run(env, _agent(name), seed=1)
         assert r.episode_steps <= 40 and r.setting == sc.name and r.outcome in OUTCOMES
         assert np.isfinite(targets).all()
 
