@@ -44,7 +44,9 @@ DEPLOYED_GROUPS = ("prop", "grasp", "pred", "vis")
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """rsl-rl PPO / Distillation settings (rsl-rl's defaults where not said)."""
+    """rsl-rl PPO / Distillation settings (rsl-rl's defaults where not said). ``schedule``
+    ``"adaptive"`` scales the learning rate to keep the KL near ``desired_kl``; ``"fixed"``
+    keeps ``learning_rate``."""
 
     learning_rate: float = 3e-4
     num_learning_epochs: int = 5
@@ -54,6 +56,7 @@ class PPOConfig:
     lam: float = 0.95
     entropy_coef: float = 0.002
     desired_kl: float = 0.01
+    schedule: str = "adaptive"
     max_grad_norm: float = 1.0
     distill_learning_rate: float = 1e-3
     distill_epochs: int = 2
@@ -170,7 +173,7 @@ def _train_cfg(cfg: StageConfig, dims: dict[str, int]) -> dict[str, Any]:
             "algorithm": {"class_name": "PPO", "learning_rate": p.learning_rate,
                           "num_learning_epochs": p.num_learning_epochs, "num_mini_batches": p.num_mini_batches,
                           "clip_param": p.clip_param, "gamma": p.gamma, "lam": p.lam,
-                          "entropy_coef": p.entropy_coef, "desired_kl": p.desired_kl,
+                          "entropy_coef": p.entropy_coef, "desired_kl": p.desired_kl, "schedule": p.schedule,
                           "max_grad_norm": p.max_grad_norm},
             "actor": _model_kwargs(cfg, True), "critic": _model_kwargs(cfg, False)}
 

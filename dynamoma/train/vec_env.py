@@ -119,7 +119,6 @@ class EnvSlots:
         slot = self.slots[k]
         agent = slot["agent"]
         feats = dict(agent.observe(obs))
-        slot["info"], slot["obs"] = info, obs
         if self.cfg.privileged or self.reward_cfg.target == "true":
             from dynamoma.train.privileged import privileged_features, reference_pose, true_grasp
 
