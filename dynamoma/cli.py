@@ -245,6 +245,95 @@ def _eval_predictor(args: argparse.Namespace) -> int:
     )
 
 
+def _report(args: argparse.Namespace) -> int:
+    from dynamoma.sim.records import check_output
+    from dynamoma.sim.report import build_report, markdown, report_dict
+
+    def names(text: str | None, flag: str) -> list[str] | None:
+        if text is None:
+            return None
+        items = [x.strip() for x in text.split(",")]
+        if flag == "--ablation" and [x.lower() for x in items] == ["none"]:
+            return []
+        if not items or any(not x for x in items):
+            raise ValueError(f"{flag}: give comma-separated names, got {text!r}")
+        return items
+
+    comparisons = None
+    if args.pairs is not None:
+        comparisons = []
+        for item in names(args.pairs, "--pairs"):
+            a, sep, b = item.partition(":")
+            if not sep or not a.strip() or not b.strip():
+                raise ValueError(f"--pairs: write each pair as A:B, got {item!r}")
+            comparisons.append((a.strip(), b.strip()))
+        if args.reference is not None:
+            raise ValueError("--pairs and --reference exclude each other")
+    inputs = {Path(r).resolve() for r in args.results}
+    outputs = {}
+    figure = None
+    if not args.no_figure:
+        if args.figure:
+            figure = args.figure
+        elif args.markdown:
+            figure = str(Path(args.markdown).with_suffix(".png"))
+        else:
+            figure = f"out/report/{Path(args.results[0]).stem}_report.png"
+    for flag, path in (("--markdown", args.markdown), ("--json", args.json), ("--figure", figure)):
+        if path is None:
+            continue
+        check_output(path, exists_ok=True)
+        real = Path(path).resolve()
+        if real in inputs:
+            raise ValueError(f"{flag} {path} is one of the records files; choose another path")
+        if real in outputs:
+            raise ValueError(f"{flag} and {outputs[real]} are both {path}")
+        outputs[real] = flag
+    command = _report_command(args, figure)
+    report = build_report(
+        args.results, latest=args.latest, main=names(args.main, "--main"),
+        ablation=names(args.ablation, "--ablation"), settings=names(args.setting, "--setting"),
+        reference=args.reference, comparisons=comparisons, metric=args.pair_metric,
+        split_by_source=args.split_by_source, figure_path=figure, command=command,
+    )
+    page = markdown(report, args.markdown)
+    log = sys.stderr if args.markdown is None else sys.stdout
+    if args.markdown:
+        Path(args.markdown).write_text(page + "\n", encoding="utf-8")
+        print(f"wrote {args.markdown}", file=log)
+    else:
+        print(page)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report_dict(report), indent=1, allow_nan=False) + "\n")
+        print(f"wrote {args.json}", file=log)
+    for sec in report.sections:
+        if sec.figure:
+            print(f"wrote {sec.figure}", file=log)
+    for sec in report.sections:
+        for w in sec.tables.warnings:
+            print(f"dynamoma report: warning ({sec.tables.grasp_source}): {w}", file=sys.stderr)
+    for w in report.warnings:
+        print(f"dynamoma report: warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _report_command(args: argparse.Namespace, figure: str | None) -> str:
+    """The ``dynamoma report`` command line that makes the same report."""
+    import shlex
+
+    words = ["dynamoma", "report", *args.results]
+    for flag, value in (("--main", args.main), ("--ablation", args.ablation), ("--setting", args.setting),
+                        ("--reference", args.reference), ("--pairs", args.pairs), ("--markdown", args.markdown),
+                        ("--json", args.json), ("--figure", figure)):
+        if value is not None:
+            words += [flag, value]
+    if args.pair_metric != "hold":
+        words += ["--pair-metric", args.pair_metric]
+    words += [f for f, on in (("--latest", args.latest), ("--split-by-source", args.split_by_source),
+                              ("--no-figure", args.no_figure)) if on]
+    return shlex.join(words)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dynamoma", description="Mobile manipulation of moving objects.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -296,6 +385,34 @@ def build_parser() -> argparse.ArgumentParser:
                       help="continue --out: skip trials already recorded (same controller, setting, seed)")
     mode.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     s.set_defaults(func=_benchmark)
+
+    s = sub.add_parser(
+        "report", help="tables (paper Tab. 1 / Tab. 2 layouts), paired comparisons and a bar chart from benchmark records",
+        description="Build a report from DOMM benchmark JSONL records: the Tab. 1 layout (every controller, or "
+        "--main), the Tab. 2 layout (ablation variants, when present, or --ablation), HoldSR and strict GraspSR, "
+        "95 % Wilson intervals, n per cell, paired comparisons on the same seeds with an exact sign test, a bar "
+        "chart PNG, the markdown page (stdout or --markdown) and --json. Records of one grasp source per table.",
+    )
+    s.add_argument("results", nargs="+", metavar="RESULTS", help="benchmark records files (JSONL)")
+    s.add_argument("--main", help="comma-separated controllers of Tab. 1, in this order (default: all in the records)")
+    s.add_argument("--ablation", help="comma-separated rows of Tab. 2 (default: no-sgrasp, no-spred, vanilla and "
+                   "dynamoma-rl, those present, when an ablation variant is; 'none': no Tab. 2)")
+    s.add_argument("--setting", help="comma-separated settings (default: all in the records, frontal, lateral, chasing first)")
+    s.add_argument("--reference", help="compare every other row with this controller (default: the first row)")
+    s.add_argument("--pairs", help="comma-separated A:B pairs to compare instead of --reference")
+    s.add_argument("--pair-metric", default="hold", choices=["hold", "grasp", "gaze", "grasp_strict"],
+                   help="per-episode success flag the pairs compare (default: hold, HoldSR)")
+    s.add_argument("--latest", action="store_true",
+                   help="a trial recorded more than once: keep the later file's record instead of failing")
+    s.add_argument("--split-by-source", action="store_true",
+                   help="records of both grasp sources: one section (tables, pairs, figure) per source")
+    s.add_argument("--markdown", help="write the markdown page here (default: stdout)")
+    s.add_argument("--json", help="also write the report's numbers here")
+    fig = s.add_mutually_exclusive_group()
+    fig.add_argument("--figure", help="bar chart PNG (default: --markdown with suffix .png, else "
+                     "out/report/<first RESULTS stem>_report.png)")
+    fig.add_argument("--no-figure", action="store_true", help="write no figure")
+    s.set_defaults(func=_report)
 
     s = sub.add_parser("bench-env", help="wall time of a control step with and without the camera, by component")
     s.add_argument("--steps", type=int, default=1500, help="timed control steps per grasp source")
