@@ -65,7 +65,8 @@ class PPOConfig:
 @dataclass(frozen=True)
 class StageConfig:
     """One stage's run: ``iterations`` of ``steps_per_env`` steps in each of the env's
-    slots; ``seed`` (torch, numpy, Python); ``save_every`` iterations a checkpoint;
+    slots; ``seed`` (torch, numpy, Python); ``save_every`` iterations a checkpoint (all
+    episodes restart there, so keep ``save_every * steps_per_env`` a few episode lengths);
     ``init`` the previous stage's run folder (``student``: the teacher's, ``finetune``: the
     student's)."""
 
