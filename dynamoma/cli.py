@@ -198,7 +198,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from dynamoma.predict.data import ALL_SETTINGS, CollectConfig, collect
+    from dynamoma.train.collect import ALL_SETTINGS, CollectConfig, collect
 
     settings = ALL_SETTINGS if args.setting == "all" else tuple(x.strip() for x in args.setting.split(","))
     cfg = CollectConfig(

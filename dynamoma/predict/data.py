@@ -1,17 +1,8 @@
-"""Training sequences for the learned predictors: collection from the DOMM simulator and
-the on-disk format.
-
-**Collection** (:func:`collect`, ``dynamoma collect``): episodes of the given settings are
-driven by the ``kf`` controller with smooth action noise (an Ornstein-Uhlenbeck offset of
-``noise_pos`` m / ``noise_rot_deg`` deg on the tcp target, time constant ``noise_tau`` s),
-so the robot and the wrist camera move the way a grasping robot does; in a fraction
-``hover_prob`` of the episodes the grasp trigger is suppressed so the robot keeps
-tracking the object at close range until the episode ends. The simulator is only imported
-here, inside the collection functions: loading data needs no MuJoCo.
+"""Training sequences of the learned predictors: the on-disk format (loading needs no
+simulator; they are collected by :mod:`dynamoma.train.collect`, ``dynamoma collect``).
 
 Splits by episode: ``train`` and ``val`` on the training objects (disjoint episode seeds),
-``test`` on the held-out test objects (``train_objects`` / ``test_objects``: all of the
-split, or a subset by name: each new object costs a one-time dense-annotation build). Episode seeds: ``seed_base[split] + i``.
+``test`` on the held-out test objects.
 
 **Frames**: every ``frame_every``-th control step at which the agent has a fused grasp
 ``g_cur`` (the grasp the agent tracks: fused, committed or remembered). Per frame:
@@ -37,45 +28,16 @@ setting and object names).
 from __future__ import annotations
 
 import json
-import os
-import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from dynamoma.predict.interface import History
 
-__all__ = ["DATA_FORMAT_VERSION", "CollectConfig", "SequenceData", "collect", "collect_episode", "load_split"]
+__all__ = ["ARRAY_FIELDS", "DATA_FORMAT_VERSION", "SequenceData", "load_split", "save_split"]
 
 DATA_FORMAT_VERSION = 1
-ALL_SETTINGS = ("frontal", "lateral", "chasing", "handover_easy", "handover_hard")
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    """What ``dynamoma collect`` records: settings, episodes per split and setting, seeds,
-    episode length (control steps), frame spacing, the future horizon (``horizon`` steps of
-    ``dt`` s), the history grid (``history_len`` x ``history_dt`` s) and behaviour noise."""
-
-    settings: tuple[str, ...] = ALL_SETTINGS
-    episodes: dict = field(default_factory=lambda: {"train": 30, "val": 6, "test": 12})  # per setting
-    seed_base: dict = field(default_factory=lambda: {"train": 100000, "val": 200000, "test": 300000})
-    episode_steps: int = 300
-    frame_every: int = 5
-    horizon: int = 8
-    dt: float = 0.1
-    history_len: int = 40
-    history_dt: float = 0.02
-    max_candidates: int = 16
-    noise_pos: float = 0.03
-    noise_rot_deg: float = 3.0
-    noise_tau: float = 0.5
-    hover_prob: float = 0.7
-    grasp_source: str = "annotations"
-    train_objects: tuple[str, ...] | str = "train"  # "train" = every training object, or names
-    test_objects: tuple[str, ...] | str = "test"
-    seed: int = 0
 
 
 @dataclass
@@ -114,11 +76,11 @@ class SequenceData:
         return History(times=t, grasps=g, object_poses=o, camera_poses=c, candidates=cand)
 
     def subset(self, idx: np.ndarray) -> "SequenceData":
-        arrays = {k: getattr(self, k)[idx] for k in _ARRAYS}
+        arrays = {k: getattr(self, k)[idx] for k in ARRAY_FIELDS}
         return SequenceData(**arrays, meta=self.meta)
 
 
-_ARRAYS = ("times", "grasps", "object_poses", "camera_poses", "candidates", "candidates_mask", "target",
+ARRAY_FIELDS = ("times", "grasps", "object_poses", "camera_poses", "candidates", "candidates_mask", "target",
            "episode", "step", "setting", "object", "seed")
 
 
@@ -141,159 +103,9 @@ def load_split(path: str | Path) -> SequenceData:
         z = np.load(path, allow_pickle=False)
         version = int(z["format_version"])
         meta = json.loads(str(z["meta"]))
-        arrays = {k: z[k] for k in _ARRAYS}
+        arrays = {k: z[k] for k in ARRAY_FIELDS}
     except Exception as exc:
         raise ValueError(f"{path}: not a predictor data file ({type(exc).__name__}: {exc})") from None
     if version != DATA_FORMAT_VERSION:
         raise ValueError(f"{path}: data format version {version}, this code reads {DATA_FORMAT_VERSION}")
     return SequenceData(**arrays, meta=meta)
-
-
-# ---------------------------------------------------------------------------- collection
-def _ou_step(x: np.ndarray, rng, sigma: float, tau: float, dt: float) -> np.ndarray:
-    a = np.exp(-dt / tau)
-    return a * x + sigma * np.sqrt(1 - a * a) * rng.normal(size=x.shape)
-
-
-def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
-    """Run one noisy-``kf`` episode on ``env`` (a ``DommEnv``) and return its frames."""
-    from dynamoma.agents import make_agent
-    from dynamoma.kinematics.rotations import invert_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
-
-    rng = np.random.default_rng([cfg.seed, seed, 7])
-    agent = make_agent("kf", horizon=cfg.horizon, dt=cfg.dt)
-    obs, info = env.reset(seed=int(seed))
-    agent.reset()
-    hover = rng.random() < cfg.hover_prob
-    dt_c = env.scenario.control_dt
-    stride = int(round(cfg.history_dt / dt_c))
-    if abs(stride * dt_c - cfg.history_dt) > 1e-9 or stride < 1:
-        raise ValueError("history_dt must be a whole multiple of the control step")
-    M = cfg.max_candidates
-    n_pos, n_rot = np.zeros(3), np.zeros(3)
-    buf_t, buf_g, buf_o, buf_c, cands, cmask, targets, steps = [], [], [], [], [], [], [], []
-    k = 0
-    while True:
-        a = agent.act(obs, info)
-        g = agent._history[-1][1] if agent._history else None  # the grasp the agent tracks
-        t = float(obs["time"][0])
-        buf_t.append(t)
-        buf_g.append(np.full(9, np.nan) if g is None else np.asarray(g, float))
-        buf_o.append(matrix_to_pose9(obs["object_pose"]))
-        buf_c.append(matrix_to_pose9(obs["camera_pose"]))
-        if g is not None and k % cfg.frame_every == 0:
-            motion = info["motion"]
-            C_inv = invert_transform(motion.pose(t))
-            G = pose9_to_matrix(g)
-            fut = np.stack([motion.pose(t + cfg.dt * j) @ C_inv @ G for j in range(1, cfg.horizon + 1)])
-            targets.append(matrix_to_pose9(fut))
-            order = np.flatnonzero(obs["candidates_mask"].astype(bool))[:M]
-            c = np.zeros((M, 10))
-            c[: len(order)] = obs["candidates"][order]
-            m = np.zeros(M, bool)
-            m[: len(order)] = True
-            cands.append(c)
-            cmask.append(m)
-            steps.append(k)
-        # smooth action noise on the tcp target
-        n_pos = _ou_step(n_pos, rng, cfg.noise_pos, cfg.noise_tau, dt_c)
-        n_rot = _ou_step(n_rot, rng, np.radians(cfg.noise_rot_deg), cfg.noise_tau, dt_c)
-        T = np.array(a["tcp_target"], float)
-        T[:3, 3] += n_pos
-        T[:3, :3] = so3_exp(n_rot) @ T[:3, :3]
-        a["tcp_target"] = T
-        if hover:
-            a["close"] = False
-        obs, _, terminated, truncated, info = env.step(a)
-        k += 1
-        if terminated or truncated:
-            break
-    H = cfg.history_len
-    bt, bg, bo, bc = (np.asarray(x) for x in (buf_t, buf_g, buf_o, buf_c))
-    out = {n: [] for n in ("times", "grasps", "object_poses", "camera_poses")}
-    for s in steps:
-        idx = s - stride * np.arange(H)[::-1]
-        ok = idx >= 0
-        ii = np.where(ok, idx, 0)
-        times = bt[s] - cfg.history_dt * np.arange(H)[::-1]
-        rows = [np.where(ok[:, None], arr[ii], np.nan) for arr in (bg, bo, bc)]
-        out["times"].append(times)
-        out["grasps"].append(rows[0])
-        out["object_poses"].append(rows[1])
-        out["camera_poses"].append(rows[2])
-    n = len(steps)
-    res = {k2: np.asarray(v, np.float32).reshape((n,) + ((H,) if k2 == "times" else (H, 9))) for k2, v in out.items()}
-    res["times"] = np.asarray(out["times"], np.float64).reshape(n, H)
-    res["candidates"] = np.asarray(cands, np.float32).reshape(n, M, 10)
-    res["candidates_mask"] = np.asarray(cmask, bool).reshape(n, M)
-    res["target"] = np.asarray(targets, np.float32).reshape(n, cfg.horizon, 9)
-    res["step"] = np.asarray(steps, np.int32)
-    res["object_name"] = env.object_name
-    return res
-
-
-_ENVS: dict = {}
-
-
-def _run_task(task: tuple) -> tuple:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from dynamoma.sim.env import DommEnv
-    from dynamoma.sim.scenarios import preset
-
-    split, setting, seed, cfg = task
-    objects = cfg.test_objects if split == "test" else cfg.train_objects
-    objects = objects if isinstance(objects, str) else tuple(objects)
-    key = (setting, objects)
-    env = _ENVS.get(key)
-    if env is None:
-        sc = preset(setting).replace(objects=objects, episode_steps=cfg.episode_steps)
-        env = _ENVS[key] = DommEnv(sc, grasp_source=cfg.grasp_source)
-    return split, setting, seed, collect_episode(env, cfg, seed)
-
-
-def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: int = 1, progress: bool = True) -> dict:
-    """Collect every split into ``out_dir/{train,val,test}.npz``; returns a summary."""
-    from tqdm import tqdm
-
-    out_dir = Path(out_dir)
-    tasks = [
-        (split, setting, cfg.seed_base[split] + i, cfg)
-        for split, n in cfg.episodes.items()
-        for setting in cfg.settings
-        for i in range(n)
-    ]
-    results: list[tuple] = []
-    t0 = time.perf_counter()
-    bar = tqdm(total=len(tasks), desc="collect", unit="ep", disable=not progress)
-    if workers <= 1:
-        for task in tasks:
-            results.append(_run_task(task))
-            bar.update(1)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for r in pool.map(_run_task, tasks, chunksize=2):
-                results.append(r)
-                bar.update(1)
-    bar.close()
-    summary = {"format_version": DATA_FORMAT_VERSION, "wall_s": time.perf_counter() - t0, "splits": {}}
-    for split in cfg.episodes:
-        rs = [r for r in results if r[0] == split]
-        objects = sorted({r[3]["object_name"] for r in rs})
-        arrays: dict[str, list] = {k: [] for k in _ARRAYS}
-        for ep, (_, setting, seed, res) in enumerate(rs):
-            n = len(res["target"])
-            for k in ("times", "grasps", "object_poses", "camera_poses", "candidates", "candidates_mask", "target", "step"):
-                arrays[k].append(res[k])
-            arrays["episode"].append(np.full(n, ep, np.int32))
-            arrays["setting"].append(np.full(n, cfg.settings.index(setting), np.int8))
-            arrays["object"].append(np.full(n, objects.index(res["object_name"]), np.int16))
-            arrays["seed"].append(np.full(n, seed, np.int64))
-        arrays = {k: np.concatenate(v) for k, v in arrays.items()}
-        meta = {"split": split, "settings": list(cfg.settings), "objects": objects, "config": asdict(cfg),
-                "episodes": len(rs), "frames": int(len(arrays["target"]))}
-        save_split(out_dir / f"{split}.npz", arrays, meta)
-        summary["splits"][split] = {"episodes": len(rs), "frames": int(len(arrays["target"])), "objects": objects}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary

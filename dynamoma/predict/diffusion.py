@@ -37,13 +37,14 @@ __all__ = [
     "load_predictor", "default_checkpoint",
 ]
 
-_REPO_ROOT = Path(__file__).resolve().parents[2]
+#: The shipped checkpoints (package data; their provenance is in ``models/predictor``).
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
 def default_checkpoint() -> Path:
-    """``$DYNAMOMA_PREDICTOR`` if set, else the committed ``models/predictor/predictor.pt``."""
+    """``$DYNAMOMA_PREDICTOR`` if set, else the shipped ``dynamoma/predict/weights/predictor.pt``."""
     env = os.environ.get("DYNAMOMA_PREDICTOR")
-    return Path(env) if env else _REPO_ROOT / "models" / "predictor" / "predictor.pt"
+    return Path(env).expanduser() if env else WEIGHTS_DIR / "predictor.pt"
 
 
 class LearnedPredictor:

@@ -41,7 +41,7 @@ class TrainConfig:
     model size, optimiser, epochs / time budget, early stopping); a TOML file may set any."""
 
     data: str = "out/predictor_data"
-    out: str = "models/predictor/predictor.pt"
+    out: str = "out/predictor/predictor.pt"  # never the shipped weights by default
     method: str = "truncated"
     seed: int = 0
     num_modes: int = 20
