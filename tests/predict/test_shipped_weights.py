@@ -19,5 +19,8 @@ def test_default_checkpoint_is_package_data(monkeypatch):
 def test_training_does_not_default_to_the_shipped_weights():
     out = Path(TrainConfig().out).resolve()
     assert WEIGHTS_DIR.resolve() not in out.parents
+    import tomllib
+
     for toml in (Path(__file__).resolve().parents[2] / "models" / "predictor").glob("*.toml"):
-        assert "dynamoma/predict/weights" not in toml.read_text().split("#")[0].split("out =")[-1].split("\n")[0]
+        out = tomllib.loads(toml.read_text())["out"]
+        assert out.startswith("out/"), (toml.name, out)
