@@ -61,3 +61,24 @@ def test_resume_reaches_the_uninterrupted_weights(tmp_path):
         train_stage(_stage(2), tmp_path / "full", progress=False)
     with pytest.raises(ValueError, match="steps_per_env"):
         train_stage(replace(_stage(3), steps_per_env=4), tmp_path / "full", resume=True, progress=False)
+
+
+def test_student_and_finetune_follow_the_teacher(tmp_path):
+    teacher = tmp_path / "teacher"
+    train_stage(_stage(1), teacher, progress=False)
+    with pytest.raises(ValueError, match="policy needs feature groups.*privileged"):  # not deployable
+        load_policy(teacher / "policy.pt")({"prop": np.zeros(26, np.float32), "grasp": np.zeros(176, np.float32),
+                                            "pred": np.zeros(92, np.float32)})
+    student = tmp_path / "student"
+    s = train_stage(replace(_stage(1), stage="student", init=str(teacher)), student, progress=False)
+    pol = load_policy(student / "policy.pt")
+    assert s["iterations"] == 1 and pol.groups == ["prop", "grasp", "pred"] and pol.meta["stage"] == "student"
+    fine = tmp_path / "finetune"
+    train_stage(replace(_stage(1), stage="finetune", init=str(student)), fine, progress=False)
+    a = pol.model.state_dict()
+    b = load_policy(fine / "policy.pt").model.state_dict()
+    assert a.keys() == b.keys() and any(not torch.equal(a[k], b[k]) for k in a)  # started from it, then moved
+    with pytest.raises(ValueError, match="not a student"):
+        train_stage(replace(_stage(1), stage="finetune", init=str(teacher)), tmp_path / "bad", progress=False)
+    with pytest.raises(ValueError, match="needs init"):
+        replace(_stage(1), stage="student")
