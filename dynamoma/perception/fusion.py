@@ -33,10 +33,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import invert_transform, matrix_to_pose9, matrix_to_r6
-from dynamoma.perception.grasps import GraspSet, align_grasp_rotation, canonical_grasp_rotation
+from dynamoma.kinematics.rotations import FLIP_Z, invert_transform
+from dynamoma.perception.grasps import GraspSet, canonical_grasp_rotation
 
 __all__ = ["FusionConfig", "FusionOutput", "GraspFusion"]
+
+_COLUMNS = np.arange(15)
+
+
+# The three helpers below compute exactly what ``rotations.invert_transform``,
+# ``grasps.align_grasp_rotation`` and ``rotations.matrix_to_pose9`` compute (same
+# operations, same rounding) without their input checks: fusion calls them several times
+# a frame on arrays it has already checked.
+def _inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of the rigid 4x4 transform ``T``."""
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros((4, 4))
+    out[:3, :3] = Rt
+    out[:3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
+    out[3, 3] = 1.0
+    return out
+
+
+def _align(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """Of ``R`` and ``R @ FLIP_Z`` (batch allowed), the one closer to ``R_ref``; ties keep ``R``."""
+    c = np.sum(R * R_ref, axis=-2)
+    flip = c[..., 2] - c[..., 0] - c[..., 1] > c.sum(-1)
+    return np.where(flip[..., None, None], R @ FLIP_Z, R)
+
+
+def _pose9(T: np.ndarray) -> np.ndarray:
+    """9-D pose ``[x, y, z, r6]`` of one 4x4 transform."""
+    out = np.empty(9)
+    out[:3], out[3:6], out[6:9] = T[:3, 3], T[:3, 0], T[:3, 1]
+    return out
 
 
 @dataclass(frozen=True)
@@ -125,6 +155,8 @@ class GraspFusion:
         self._cur_T_obj: np.ndarray | None = None  # last g_cur in the object frame
         self._cur_R_world: np.ndarray | None = None  # last output rotation (symmetry side)
         self._T_wo = np.eye(4)
+        self._frames_key: np.ndarray | None = None  # see _frames_with_obs
+        self._frames_count = 0
 
     @staticmethod
     def _empty_nodes() -> dict[str, np.ndarray]:
@@ -141,16 +173,28 @@ class GraspFusion:
         if len(self._node) == 0:
             self._nodes = self._empty_nodes()
             return
-        ids, inv = np.unique(self._node, return_inverse=True)
+        # Node ids (sorted) and each contribution's index among them, as np.unique would
+        # give them; ids are small non-negative integers, so a table lookup does it.
+        present = np.bincount(self._node) > 0
+        ids = np.flatnonzero(present)
+        inv = (np.cumsum(present) - 1)[self._node]
+        m, k = len(inv), len(ids)
         w = np.maximum(self._score, 1e-6)
-        sw = np.bincount(inv, w)
-        pos = np.stack([np.bincount(inv, w * self._pos[:, j]) for j in range(3)], axis=1) / sw[:, None]
-        Rsum = np.zeros((len(ids), 3, 3))
-        np.add.at(Rsum, inv, w[:, None, None] * self._R)
+        # Per contribution [w, w pos (3), w R (9), score, w width]: the per-node sums of all
+        # columns in one bincount (each sum adds its terms in contribution order, as one
+        # bincount per column or np.add.at would).
+        cols = np.empty((m, 15))
+        cols[:, 0] = w
+        cols[:, 1:4] = w[:, None] * self._pos
+        cols[:, 4:13] = (w[:, None, None] * self._R).reshape(m, 9)
+        cols[:, 13] = self._score
+        cols[:, 14] = w * self._width
+        sums = np.bincount((inv[:, None] * 15 + _COLUMNS).ravel(), cols.ravel(), minlength=15 * k).reshape(k, 15)
+        sw = sums[:, 0]
         frames_in_window = max(1, min(self._t + 1, self.config.window))
         self._nodes = dict(
-            id=ids, pos=pos, R=_polar(Rsum), score=np.bincount(inv, self._score) / frames_in_window,
-            width=np.bincount(inv, w * self._width) / sw, support=np.bincount(inv).astype(int),
+            id=ids, pos=sums[:, 1:4] / sw[:, None], R=_polar(sums[:, 4:13].reshape(k, 3, 3)),
+            score=sums[:, 13] / frames_in_window, width=sums[:, 14] / sw, support=np.bincount(inv, minlength=k),
         )
 
     def _assign(self, pos: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -184,6 +228,25 @@ class GraspFusion:
             self._next_id += 1
         return out
 
+    def _reference_rotations(self, ids: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Per new grasp (node ``ids`` (n,), rotations ``R`` (n, 3, 3)): the rotation of its
+        node, or for a node that does not exist yet the rotation of its first grasp."""
+        node_ids = self._nodes["id"]
+        _, first, inv = np.unique(ids, return_index=True, return_inverse=True)
+        ref = R[first[inv]]
+        if len(node_ids):
+            at = np.minimum(np.searchsorted(node_ids, ids), len(node_ids) - 1)
+            known = node_ids[at] == ids
+            ref[known] = self._nodes["R"][at[known]]
+        return ref
+
+    def _frames_with_obs(self) -> int:
+        """How many distinct frames have contributions in the window (cached until the
+        contribution arrays are replaced)."""
+        if self._frames_key is not self._frame:
+            self._frames_key, self._frames_count = self._frame, len(np.unique(self._frame))
+        return self._frames_count
+
     def _node_rotation(self, node_id: int, fallback: np.ndarray) -> np.ndarray:
         k = np.nonzero(self._nodes["id"] == node_id)[0]
         return self._nodes["R"][k[0]] if len(k) else fallback
@@ -214,7 +277,7 @@ class GraspFusion:
         for src, dst in target.items():
             sel = self._node == src
             self._node[sel] = dst
-            self._R[sel] = align_grasp_rotation(self._R[sel], self._node_rotation(dst, self._R[sel][0]))
+            self._R[sel] = _align(self._R[sel], self._node_rotation(dst, self._R[sel][0]))
         self._recompute_nodes()
 
     # ----------------------------------------------------------------------------------
@@ -230,7 +293,15 @@ class GraspFusion:
             if T_wo.shape != (4, 4) or not np.all(np.isfinite(T_wo)):
                 raise ValueError("T_world_object must be a finite 4x4 transform")
             self._T_wo = T_wo
-        T_ow = invert_transform(self._T_wo)
+        empty = grasps is None or len(grasps) == 0
+        if empty and len(self._node) == 0:
+            # Nothing in the window and nothing new: no nodes, no g_cur (what the general
+            # path below returns then, without its work).
+            self._nodes = self._empty_nodes()
+            self._t += 1
+            self._cur_id = -1
+            M = cfg.n_features
+            return FusionOutput(None, None, 0.0, -1, np.zeros((M, 10)), np.zeros(M, bool), 0)
         t = self._t
 
         # 1. age out contributions older than the window.
@@ -241,23 +312,19 @@ class GraspFusion:
         self._recompute_nodes()
 
         # 2. merge the new candidates (object frame).
-        if grasps is not None and len(grasps):
-            g = grasps.sorted()
-            T = T_ow @ g.transforms
+        if not empty:
+            order = np.argsort(-grasps.scores, kind="stable")  # as GraspSet.sorted()
+            g_T, g_scores, g_widths = grasps.transforms[order], grasps.scores[order], grasps.widths[order]
+            T = _inverse(self._T_wo) @ g_T
             pos, R = T[:, :3, 3], T[:, :3, :3]
             ids = self._assign(pos, R)
             # Flip each grasp to its node's side of the symmetry (a new node: its first grasp).
-            refs: dict[int, np.ndarray] = {}
-            for k, i in enumerate(ids):
-                if int(i) not in refs:
-                    refs[int(i)] = self._node_rotation(int(i), R[k])
-            ref = np.stack([refs[int(i)] for i in ids])
-            R = align_grasp_rotation(R, ref)
+            R = _align(R, self._reference_rotations(ids, R))
             self._pos = np.concatenate([self._pos, pos])
             self._R = np.concatenate([self._R, R])
-            self._score = np.concatenate([self._score, np.clip(g.scores, 0.0, None)])
-            self._width = np.concatenate([self._width, g.widths])
-            self._frame = np.concatenate([self._frame, np.full(len(g), t)])
+            self._score = np.concatenate([self._score, np.clip(g_scores, 0.0, None)])
+            self._width = np.concatenate([self._width, g_widths])
+            self._frame = np.concatenate([self._frame, np.full(len(order), t)])
             self._node = np.concatenate([self._node, ids])
             self._recompute_nodes()
             self._merge_duplicates()
@@ -272,13 +339,13 @@ class GraspFusion:
             self._recompute_nodes()
 
         self._t += 1
-        return self._output(hold=grasps is None or len(grasps) == 0)
+        return self._output(hold=empty)
 
     def _eligible(self) -> np.ndarray:
         """Supported (not isolated) nodes: at least ``min_support`` contributions, relaxed
         to half the observed frames during the first frames of a track."""
         n = self._nodes
-        frames_with_obs = len(np.unique(self._frame))
+        frames_with_obs = self._frames_with_obs()
         need = max(1, min(self.config.min_support, int(np.ceil(frames_with_obs / 2))))
         return n["support"] >= need
 
@@ -289,7 +356,7 @@ class GraspFusion:
         detection drop-outs alone do not move ``g_cur``.
         """
         n = self._nodes
-        frames_with_obs = max(1, len(np.unique(self._frame)))
+        frames_with_obs = max(1, self._frames_with_obs())
         mean = n["score"] * max(1, min(self._t, self.config.window)) / np.maximum(n["support"], 1)
         return mean * np.sqrt(np.minimum(1.0, n["support"] / frames_with_obs))
 
@@ -328,7 +395,7 @@ class GraspFusion:
             T = self._T_wo @ self._cur_T_obj
             self._cur_R_world = T[:3, :3].copy()
             feats, mask = self.features()
-            return FusionOutput(T, matrix_to_pose9(T), float(n["score"][alive[0]]), self._cur_id, feats, mask,
+            return FusionOutput(T, _pose9(T), float(n["score"][alive[0]]), self._cur_id, feats, mask,
                                 int(len(n["id"])))
         k = self._select()
         if k < 0:
@@ -340,15 +407,15 @@ class GraspFusion:
             T_obj[:3, :3], T_obj[:3, 3] = n["R"][k], n["pos"][k]
             T = self._T_wo @ T_obj
             if self._cur_R_world is not None:
-                T[:3, :3] = align_grasp_rotation(T[:3, :3], self._cur_R_world)
+                T[:3, :3] = _align(T[:3, :3], self._cur_R_world)
             else:
                 T[:3, :3] = canonical_grasp_rotation(T[:3, :3])
             if int(n["id"][k]) != self._cur_id:
                 self._cur_established = bool(n["support"][k] >= self.config.min_support)
             self._cur_id = int(n["id"][k])
-            self._cur_T_obj = invert_transform(self._T_wo) @ T
+            self._cur_T_obj = _inverse(self._T_wo) @ T
             self._cur_R_world = T[:3, :3].copy()
-            g_cur, pose9 = T, matrix_to_pose9(T)
+            g_cur, pose9 = T, _pose9(T)
             score, cid = float(n["score"][k]), self._cur_id
         feats, mask = self.features()
         return FusionOutput(g_cur, pose9, score, cid, feats, mask, int(len(n["id"])))
@@ -356,13 +423,22 @@ class GraspFusion:
     # ----------------------------------------------------------------------------------
     def fused(self, supported_only: bool = True) -> GraspSet:
         """The fused grasps (world frame, current object pose), best first."""
+        T, scores, widths = self._fused_arrays(supported_only)
+        return GraspSet(T, scores, widths) if len(T) else GraspSet.empty()
+
+    def _fused_arrays(self, supported_only: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`fused` as arrays: transforms (K, 4, 4, world), scores (K,), widths (K,),
+        best first (stable order among equal scores)."""
         n = self._nodes
         sel = self._eligible() if supported_only else np.ones(len(n["id"]), bool)
-        if not sel.any():
-            return GraspSet.empty()
-        T = np.zeros((int(sel.sum()), 4, 4))
+        k = int(np.count_nonzero(sel))
+        if k == 0:
+            return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0)
+        T = np.zeros((k, 4, 4))
         T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = n["R"][sel], n["pos"][sel], 1.0
-        return GraspSet(self._T_wo @ T, n["score"][sel], n["width"][sel]).sorted()
+        scores, widths = n["score"][sel], n["width"][sel]
+        order = np.argsort(-scores, kind="stable")
+        return (self._T_wo @ T)[order], scores[order], widths[order]
 
     def features(self, n_features: int | None = None, T_world_ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``S_grasp``: (M, 10) rows ``[pos, r6, score]`` in the frame ``T_world_ref`` (world
@@ -370,18 +446,21 @@ class GraspFusion:
         M = self.config.n_features if n_features is None else int(n_features)
         feats = np.zeros((M, 10))
         mask = np.zeros(M, bool)
-        g = self.fused()
-        if len(g):
-            g = g[g.scores >= self.config.feature_min_score][:M]
-        if M == 0 or len(g) == 0:
+        if M == 0:
             return feats, mask
-        T = g.transforms
+        T, scores, _ = self._fused_arrays()
+        if len(T):
+            keep = scores >= self.config.feature_min_score
+            T, scores = T[keep][:M], scores[keep][:M]
+        if len(T) == 0:
+            return feats, mask
         if T_world_ref is not None:
             T = invert_transform(np.asarray(T_world_ref, float)) @ T
         R = canonical_grasp_rotation(T[:, :3, :3])
-        k = len(g)
+        k = len(T)
         feats[:k, :3] = T[:, :3, 3]
-        feats[:k, 3:9] = matrix_to_r6(R)
-        feats[:k, 9] = g.scores
+        feats[:k, 3:6] = R[:, :, 0]  # the 6-D rotation: the first two columns
+        feats[:k, 6:9] = R[:, :, 1]
+        feats[:k, 9] = scores
         mask[:k] = True
         return feats, mask

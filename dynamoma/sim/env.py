@@ -37,6 +37,7 @@ same).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 import time
@@ -48,6 +49,7 @@ import numpy as np
 
 from dynamoma.control import ControllerConfig, Targets, TcpTaskConfig, WholeBodyController
 from dynamoma.kinematics.robot import RobotModel
+from dynamoma.kinematics.rotations import make_transform, so3_exp
 from dynamoma.perception.annotations import load_annotations
 from dynamoma.perception.fusion import FusionConfig
 from dynamoma.perception.grasps import GraspSet
@@ -68,15 +70,19 @@ __all__ = ["Action", "DommEnv", "EpisodeResult"]
 class Action:
     """What the agent asks of one control step (world frame, SI units).
 
-    ``tcp_target`` 4x4 pose; ``tcp_twist`` its velocity ``[v, w]`` (feed-forward, optional);
-    ``gaze_point`` (3, optional); ``base_command`` ``(v, omega)`` (optional);
-    ``gripper``: the opening to hold (m, clipped to ``[0, gripper_max]``) while not
-    closing; ``close``: the paper's ``A_gripper`` switch: while true the fingers close
+    ``tcp_target``: the tcp pose, a 4x4 transform or a 6-vector ``[x, y, z, rx, ry, rz]``
+    (position, rotation vector; the form :attr:`DommEnv.action_space` samples), stored as
+    4x4; required (a ``ValueError`` names it when missing). ``tcp_twist`` its velocity
+    ``[v, w]`` (feed-forward, optional); ``gaze_point`` (3, optional); ``base_command``
+    ``(v, omega)`` (optional); ``gripper``: the opening to hold (m) while not closing; an
+    opening outside ``[0, gripper_max]`` is clipped to it (not an error, not counted);
+    ``close``: the paper's ``A_gripper`` switch (a bool, or 0 / 1; anything else, such as
+    the string ``"no"``, is a ``ValueError``): while true the fingers close
     (force-limited), whatever ``gripper`` says. The first close is when the paper's
     metrics are taken.
     """
 
-    tcp_target: np.ndarray
+    tcp_target: np.ndarray | None = None
     tcp_twist: np.ndarray | None = None
     gaze_point: np.ndarray | None = None
     base_command: np.ndarray | None = None
@@ -84,6 +90,19 @@ class Action:
     gripper: float = 0.085
 
     def __post_init__(self) -> None:
+        if self.tcp_target is None:
+            raise ValueError("action tcp_target is missing: give the tcp pose (4x4, or [x, y, z, rotation vector])")
+        try:
+            T = np.asarray(self.tcp_target, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action tcp_target must be a numeric 4x4 pose or 6-vector, got {self.tcp_target!r}") from None
+        if T.shape == (6,):
+            if not np.isfinite(T).all():
+                raise ValueError("action tcp_target contains NaN or inf")
+            T = make_transform(so3_exp(T[3:]), T[:3])
+        elif T.shape != (4, 4):
+            raise ValueError(f"action tcp_target must be a 4x4 pose or a 6-vector [x, y, z, rx, ry, rz], got shape {T.shape}")
+        self.tcp_target = T
         g = self.gripper
         if isinstance(g, np.ndarray) and g.size == 1:
             g = g.item()
@@ -99,6 +118,8 @@ class Action:
 
     @classmethod
     def coerce(cls, a: "Action | Mapping[str, Any]") -> "Action":
+        """``a`` itself, or the :class:`Action` of a mapping of its fields (unknown or missing
+        required fields raise ``ValueError`` naming them)."""
         if isinstance(a, cls):
             return a
         if isinstance(a, Mapping):
@@ -109,10 +130,29 @@ class Action:
         raise ValueError(f"action must be an Action or a mapping, got {type(a).__name__}")
 
 
+class _NanBox(gym.spaces.Box):
+    """A :class:`~gymnasium.spaces.Box` whose entries may also be NaN (a value not observed yet)."""
+
+    def contains(self, x: Any) -> bool:
+        if isinstance(x, np.ndarray) and x.shape == self.shape and np.issubdtype(x.dtype, np.floating):
+            x = np.where(np.isnan(x), np.clip(0.0, self.low, self.high), x)
+        return super().contains(x)
+
+
+#: Bounds of the sampled action's positions (tcp target, gaze point), world frame (m): an
+#: episode's robot stays within 20 m of the start (at most 1 m/s for 18 s).
+ACTION_POSITION_LOW = np.array([-20.0, -20.0, 0.0])
+ACTION_POSITION_HIGH = np.array([20.0, 20.0, 2.0])
+#: Bound of the sampled tcp twist, linear (m/s) then angular (rad/s).
+ACTION_TWIST_MAX = np.array([2.0, 2.0, 2.0, np.pi, np.pi, np.pi])
+
+
 class DommEnv(gym.Env):
     """DOMM benchmark environment. See the module docstring for spaces and semantics.
 
-    ``hand`` sets how the object is held and let go, ``hold`` the HoldSR thresholds.
+    ``hand`` sets how the object is held and let go (a scenario's non-zero
+    ``hold_timeconst`` replaces its weld time constant; :attr:`hand` is the result),
+    ``hold`` the HoldSR thresholds. The physics step is the scenario's ``physics_dt``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -142,9 +182,16 @@ class DommEnv(gym.Env):
         self.fusion_config = fusion or FusionConfig()
         self.metric_config = metrics
         self.cache_dir = cache_dir
+        sc = self.scenario
+        if sc.hold_timeconst > 0:
+            hand = dataclasses.replace(hand, hold_timeconst=sc.hold_timeconst)
+        if hand.hold_timeconst < 2 * sc.physics_dt:
+            raise ValueError(
+                f"scenario {sc.name!r}: physics_dt {sc.physics_dt} s needs a hand weld time constant of at least "
+                f"two physics steps ({2 * sc.physics_dt} s), got {hand.hold_timeconst} s: set the scenario's "
+                "hold_timeconst or pass hand=HandConfig(hold_timeconst=...)")
         self.hand = hand
         self.render_mode = render_mode
-        sc = self.scenario
         self.objects = self._object_list(sc)
         self.sensing = Sensing(self.robot, sc, grasp_source, self.fusion_config, self.annotations)
         self.evaluator = EpisodeEvaluator(self.robot, metrics, hold)
@@ -152,27 +199,37 @@ class DommEnv(gym.Env):
         self._matchers: dict[str, GraspMatcher] = {}
         self._overview = None
         self.observation_space = self._observation_space()
-        box = lambda shape, lo=-np.inf, hi=np.inf: gym.spaces.Box(lo, hi, shape, np.float64)  # noqa: E731
-        self.action_space = gym.spaces.Dict(
+        self.action_space = self._action_space()
+        self.world: World | None = None
+
+    def _action_space(self) -> gym.spaces.Dict:
+        """The canonical action: every sample is a valid :class:`Action`. ``tcp_target`` is
+        ``[x, y, z, rx, ry, rz]`` (position within :data:`ACTION_POSITION_LOW` /
+        ``_HIGH``, rotation vector within +-pi per axis); ``step`` also takes a 4x4
+        ``tcp_target`` and leaves out the optional fields (see :class:`Action`)."""
+        b = self.robot.base
+        f64 = lambda lo, hi: gym.spaces.Box(np.asarray(lo, float), np.asarray(hi, float), dtype=np.float64)  # noqa: E731
+        rot = np.full(3, np.pi)
+        return gym.spaces.Dict(
             {
-                "tcp_target": box((4, 4)),
-                "tcp_twist": box((6,)),
-                "gaze_point": box((3,)),
-                "base_command": box((2,)),
+                "tcp_target": f64(np.r_[ACTION_POSITION_LOW, -rot], np.r_[ACTION_POSITION_HIGH, rot]),
+                "tcp_twist": f64(-ACTION_TWIST_MAX, ACTION_TWIST_MAX),
+                "gaze_point": f64(ACTION_POSITION_LOW, ACTION_POSITION_HIGH),
+                "base_command": f64([-b.v_max, -b.omega_max], [b.v_max, b.omega_max]),
                 "close": gym.spaces.Discrete(2),
-                "gripper": box((1,), 0.0, self.robot.gripper_max),
+                "gripper": f64([0.0], [self.robot.gripper_max]),
             }
         )
-        self.world: World | None = None
 
     def _observation_space(self) -> gym.spaces.Dict:
         sc, cam, nf = self.scenario, self.robot.camera, self.fusion_config.n_features
         box = lambda shape, lo=-np.inf, hi=np.inf: gym.spaces.Box(lo, hi, shape, np.float64)  # noqa: E731
+        nan_box = lambda shape, lo=-np.inf: _NanBox(lo, np.inf, shape, np.float64)  # noqa: E731  NaN before the first sighting
         flag = gym.spaces.MultiBinary(1)
         spaces = {
             "q": box((self.robot.nq,)), "tcp_pose": box((4, 4)), "camera_pose": box((4, 4)),
-            "object_pose": box((4, 4)), "object_position": box((3,)), "object_visible": flag,
-            "object_age": box((1,), 0.0), "frame_valid": flag,
+            "object_pose": nan_box((4, 4)), "object_position": nan_box((3,)), "object_visible": flag,
+            "object_age": nan_box((1,), 0.0), "frame_valid": flag,
             "candidates": box((MAX_CANDIDATES, 10)), "candidates_mask": gym.spaces.MultiBinary(MAX_CANDIDATES),
             "g_cur": box((9,)), "g_cur_valid": flag,
             "grasp_features": box((nf, 10)), "grasp_features_mask": gym.spaces.MultiBinary(nf),

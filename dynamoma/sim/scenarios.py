@@ -21,7 +21,7 @@ from typing import Any
 
 __all__ = [
     "Scenario", "PRESETS", "SETTINGS", "PAPER_SETTINGS", "DOMM_PLUS_SETTINGS", "LATERAL_SIDES",
-    "MAX_OBJECT_SPEED", "MAX_OBJECT_ACCELERATION", "MIN_HEIGHT", "HANDOVER_DROP",
+    "MAX_OBJECT_SPEED", "MAX_OBJECT_ACCELERATION", "MIN_HEIGHT", "HANDOVER_DROP", "TRAINING_SIMPLIFICATIONS",
     "braking_time", "preset", "load_scenario", "save_scenario",
 ]
 
@@ -98,6 +98,7 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "episode_steps": (1, 10_000),
     "control_dt": (0.0, 1.0),
     "physics_dt": (0.0, 1.0),
+    "hold_timeconst": (0.0, 1.0),
     "camera_width": (8, 2048),
     "camera_height": (8, 2048),
     "obs_position_noise": (0.0, 0.1),
@@ -176,6 +177,18 @@ class Scenario:
     mode), ``detector_period`` (control steps from one grasp-detector frame to the next;
     the wrist camera and the object pose are observed every step).
 
+    Simulation: ``control_dt`` and ``physics_dt`` (s, the physics step; a control step is
+    a whole number of them); ``hold_timeconst`` (s) the stiffness of the hand's weld that
+    carries the object (MuJoCo's ``solref`` time constant, at least two physics steps; 0,
+    the default, keeps the environment's :class:`~dynamoma.sim.world.HandConfig`, 0.005 s).
+
+    Training simplifications (none is on by default; :data:`TRAINING_SIMPLIFICATIONS`
+    names the tested set): a ``physics_dt`` of 0.02 / 6 s (6 physics steps per control
+    step instead of 10) with a ``hold_timeconst`` of 0.007 s, and a ``detector_period``
+    of 2 (the annotation proposals and the fusion every other control step). Grips,
+    releases, the squeeze rule and lifts behave as at the defaults
+    (``tests/sim/test_fast_training.py``); benchmark tables are made with the defaults.
+
     ``name`` defaults to the setting's name.
     """
 
@@ -214,6 +227,7 @@ class Scenario:
     episode_steps: int = 900
     control_dt: float = 0.02
     physics_dt: float = 0.002
+    hold_timeconst: float = 0.0
     camera_width: int = 160
     camera_height: int = 96
     # sensing noise
@@ -288,6 +302,9 @@ class Scenario:
         ratio = self.control_dt / self.physics_dt
         if abs(ratio - round(ratio)) > 1e-6:
             fail("control_dt", "must be a whole multiple of physics_dt")
+        if 0 < self.hold_timeconst < 2 * self.physics_dt - 1e-12:
+            fail("hold_timeconst", f"must be at least two physics steps ({2 * self.physics_dt} s) or 0, "
+                 f"got {self.hold_timeconst!r}")
         if self.min_visible_pixels > self.camera_width * self.camera_height:
             fail("min_visible_pixels", "must not exceed the image's pixel count")
         if isinstance(self.objects, list):
@@ -347,10 +364,25 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (lists for pairs), ready for TOML/JSON."""
+        """Plain dict (lists for pairs), ready for TOML/JSON. The fields of
+        :data:`_LATER_FIELDS` appear only when they differ from their default, so that a
+        scenario keeps the digest (:func:`dynamoma.sim.records.scenario_digest`) it had
+        before those fields existed and recorded benchmark runs can still be resumed."""
         out = dataclasses.asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()
+                if not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
 
+
+#: Fields added after benchmark records were first written, with their defaults (see
+#: :meth:`Scenario.to_dict`).
+_LATER_FIELDS: dict[str, Any] = {"hold_timeconst": 0.0}
+
+#: The training simplifications (scenario field overrides, e.g.
+#: ``preset("lateral").replace(**TRAINING_SIMPLIFICATIONS)``): 6 physics steps per control
+#: step instead of 10 (with the softer weld that needs), the grasp proposals and the fusion
+#: every other control step. For training environments only; measured in ``docs/domm.md``
+#: (Simulation speed): with 5 physics steps (0.004 s) more grasps slip out during lifts.
+TRAINING_SIMPLIFICATIONS: dict[str, Any] = {"physics_dt": 0.02 / 6, "hold_timeconst": 0.007, "detector_period": 2}
 
 _DOMM_PLUS_SPEED = (0.2, 0.6)
 
@@ -435,8 +467,11 @@ def load_scenario(path: str | Path, check_episodes: int = 50) -> Scenario:
         if p.suffix == ".toml":
             data = tomllib.loads(text)
         elif p.suffix in (".yaml", ".yml"):
-            import yaml
-
+            try:
+                import yaml  # PyYAML, a declared dependency (pyproject.toml)
+            except ImportError:
+                raise ValueError(f"{p}: YAML scenario files need PyYAML (pip install pyyaml); "
+                                 "or write the scenario as TOML") from None
             data = yaml.safe_load(text)
         else:
             raise ValueError(f"{p}: scenario files must end in .toml, .yaml or .yml")

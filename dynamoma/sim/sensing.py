@@ -31,12 +31,10 @@ import numpy as np
 from scipy.ndimage import binary_erosion
 
 from dynamoma.kinematics.robot import RobotModel
-from dynamoma.kinematics.rotations import invert_transform, make_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
 from dynamoma.perception.detector import GraspDetector
 from dynamoma.perception.fusion import FusionConfig, GraspFusion
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.perception.pointcloud import PinholeIntrinsics
-from dynamoma.sim.metrics import gaze_success
 from dynamoma.sim.scenarios import Scenario
 from dynamoma.sim.world import World
 
@@ -70,6 +68,8 @@ class Sensing:
         cam = robot.camera
         self.intrinsics = PinholeIntrinsics.from_fov(scenario.camera_width, scenario.camera_height, cam.fovy_deg)
         self.timing = {"render": 0.0, "perception": 0.0, "fusion": 0.0}
+        self._ranker: _AnnotationRanker | None = None
+        self._view: tuple[float, float, float, float] | None = None  # see _in_view
 
     def reset(self, seed: int, object_name: str) -> None:
         """Start an episode: fresh fusion, noise streams and detector from ``seed``."""
@@ -100,8 +100,8 @@ class Sensing:
             grasps, visible = self._annotation_candidates(world, T_cam, frame_ok, detect)
         if visible:
             T_true = world.object_pose()
-            R = so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3)) @ T_true[:3, :3]
-            T_obj = make_transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3))
+            R = _so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3)) @ T_true[:3, :3]
+            T_obj = _transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3))
             self._last_pose, self._last_seen = T_obj, world.time
         if detect or self._latest is None:
             t0 = time.perf_counter()
@@ -121,7 +121,8 @@ class Sensing:
         k = min(len(grasps), MAX_CANDIDATES)
         if k:
             order = np.argsort(-grasps.scores)[:k]
-            cands[:k, :9] = matrix_to_pose9(grasps.transforms[order])
+            T = grasps.transforms[order]  # 9-D poses [x, y, z, r6]: copies of columns
+            cands[:k, :3], cands[:k, 3:6], cands[:k, 6:9] = T[:, :3, 3], T[:, :3, 0], T[:, :3, 1]
             cands[:k, 9] = grasps.scores[order]
             cmask[:k] = 1
         T_last = self._last_pose
@@ -153,16 +154,16 @@ class Sensing:
         g_cur, features = fused.g_cur_pose9, fused.features
         if T_then is None:
             return grasps, fused, g_cur, features
-        M = self._last_pose @ invert_transform(T_then)
+        M = self._last_pose @ _inverse(T_then)
         if len(grasps):
             grasps = GraspSet(M @ grasps.transforms, grasps.scores, grasps.widths)
         if fused.valid:
-            g_cur = matrix_to_pose9(M @ pose9_to_matrix(g_cur))
+            g_cur = _pose9(M @ _pose9_matrix(g_cur))
         features = features.copy()
         rows = fused.mask.astype(bool)
         if rows.any():
-            T = pose9_to_matrix(features[rows, :9])
-            features[rows, :9] = matrix_to_pose9(M @ T)
+            T = _pose9_matrix(features[rows, :9])
+            features[rows, :9] = _pose9(M @ T)
         return grasps, fused, g_cur, features
 
     # ------------------------------------------------------------------ sources
@@ -188,24 +189,172 @@ class Sensing:
     def _annotation_candidates(self, world: World, T_cam: np.ndarray, frame_ok: bool, detect: bool):
         """Annotated grasps as a detector on this view would give them: approaching from
         the camera's side, ranked by score x alignment of the approach axis with the line
-        of sight, the best ``MAX_CANDIDATES`` with position noise."""
+        of sight, the best ``MAX_CANDIDATES`` with position noise (m)."""
         if not frame_ok:
             return GraspSet.empty(), False
         t0 = time.perf_counter()
         cam = self.robot.camera
-        visible = gaze_success(T_cam, world.object_points(50), cam, cam.far, ANNOTATION_MIN_FRACTION)
+        visible = self._in_view(T_cam, world.object_points(50))
         ann = self._annotations(self.object_name)
         if not visible or not detect or len(ann) == 0:
             self.timing["perception"] += time.perf_counter() - t0
             return GraspSet.empty(), visible
-        T = world.object_pose() @ ann.transforms
-        sight = T[:, :3, 3] - T_cam[:3, 3]
-        sight /= np.linalg.norm(sight, axis=1, keepdims=True)
-        align = np.einsum("nj,nj->n", T[:, :3, 2], sight)
-        rank = np.where(align > 0.5, ann.scores * align, -np.inf)
-        idx = np.argsort(-rank)[:MAX_CANDIDATES]
-        idx = idx[np.isfinite(rank[idx])]
-        T = T[idx].copy()
+        T_obj = world.object_pose()
+        idx = self._proposals(ann).best(T_obj, T_cam[:3, 3])
+        if idx is None:  # a tie the shortcut cannot order as the full sort does
+            idx = _rank_annotations(ann.transforms, ann.scores, T_obj, T_cam[:3, 3])
+        T = T_obj @ ann.transforms[idx]
         T[:, :3, 3] += self._rng.normal(0.0, self.scenario.candidate_position_noise, (len(idx), 3))
         self.timing["perception"] += time.perf_counter() - t0
         return GraspSet(T, ann.scores[idx], ann.widths[idx]), visible
+
+    def _in_view(self, T_cam: np.ndarray, points: np.ndarray) -> bool:
+        """Annotation mode's visibility test: ``gaze_success(T_cam, points, camera,
+        camera.far, ANNOTATION_MIN_FRACTION)`` (``points`` (N, 3), world, m), the same
+        arithmetic with the camera's constants computed once."""
+        if self._view is None:
+            cam = self.robot.camera
+            self._view = (cam.far, cam.near, np.tan(np.radians(cam.fovx_deg) / 2.0),
+                          np.tan(np.radians(cam.fovy_deg) / 2.0))
+        far, near, half_x, half_y = self._view
+        Tc = _inverse(T_cam)
+        p = points @ Tc[:3, :3].T + Tc[:3, 3]
+        if np.linalg.norm(p.mean(axis=0)) > far:
+            return False
+        x, y, z = p.T
+        inside = (z > near) & (np.abs(x) <= z * half_x) & (np.abs(y) <= z * half_y)
+        return bool(inside.mean() >= ANNOTATION_MIN_FRACTION)
+
+    def _proposals(self, ann: GraspSet) -> "_AnnotationRanker":
+        """The ranker of annotation set ``ann`` (kept for the current object only: a new
+        one costs well under a millisecond)."""
+        if self._ranker is None or self._ranker.grasps is not ann:
+            self._ranker = _AnnotationRanker(ann)
+        return self._ranker
+
+
+# Hot-path copies of helpers of dynamoma.kinematics.rotations (same operations in the same
+# order, so the same numbers to the last bit) without their input checks, for arrays this
+# module made itself: the checks cost more than the arithmetic on one pose.
+def _transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``rotations.make_transform``: 4x4 transforms (..., 4, 4) from ``R`` and ``p`` (m)."""
+    T = np.zeros(np.broadcast_shapes(R.shape[:-2], p.shape[:-1]) + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def _inverse(T: np.ndarray) -> np.ndarray:
+    """``rotations.invert_transform`` of one rigid 4x4 transform."""
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return _transform(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    """``rotations.so3_exp`` of one rotation vector ``w`` (3,) (axis * angle, rad)."""
+    theta = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2] = -w[2], w[1]
+    K[1, 0], K[1, 2] = w[2], -w[0]
+    K[2, 0], K[2, 1] = -w[1], w[0]
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _pose9_matrix(g: np.ndarray) -> np.ndarray:
+    """``rotations.pose9_to_matrix``: 4x4 transforms of 9-D poses ``[x, y, z, r6]`` (..., 9),
+    the rotation by Gram-Schmidt of the 6-D part."""
+    a, b = g[..., 3:6], g[..., 6:9]
+    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
+    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    z = np.stack([x[..., 1] * y[..., 2] - x[..., 2] * y[..., 1], x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2],
+                  x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0]], axis=-1)
+    return _transform(np.stack([x, y, z], axis=-1), g[..., :3])
+
+
+def _pose9(T: np.ndarray) -> np.ndarray:
+    """``rotations.matrix_to_pose9``: 9-D poses ``[x, y, z, r6]`` of transforms (..., 4, 4)."""
+    return np.concatenate([T[..., :3, 3], T[..., :3, 0], T[..., :3, 1]], axis=-1)
+
+
+def _reference_ranks(A: np.ndarray, scores: np.ndarray, T_obj: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
+    """Rank of each annotated grasp ``A`` (N x 4 x 4, object frame; ``scores`` (N,)) seen
+    from a camera at ``cam_pos`` (3, world, m) with the object at ``T_obj`` (4x4): score x
+    cos(angle between the approach axis and the line of sight) where that cosine exceeds
+    0.5, else ``-inf``. The reference computation: every grasp moved into the world."""
+    T = T_obj @ A
+    sight = T[:, :3, 3] - cam_pos
+    sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+    align = np.einsum("nj,nj->n", T[:, :3, 2], sight)
+    return np.where(align > 0.5, scores * align, -np.inf)
+
+
+def _rank_annotations(A: np.ndarray, scores: np.ndarray, T_obj: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
+    """Indices of the best ``MAX_CANDIDATES`` grasps by :func:`_reference_ranks`, best
+    first (one full sort)."""
+    rank = _reference_ranks(A, scores, T_obj, cam_pos)
+    idx = np.argsort(-rank)[:MAX_CANDIDATES]
+    return idx[np.isfinite(rank[idx])]
+
+
+class _AnnotationRanker:
+    """:func:`_rank_annotations` without moving every annotated grasp every step.
+
+    The alignment of grasp ``i`` (position ``p_i``, approach ``z_i``, object frame) with
+    the line of sight from the camera at ``c`` is ``z_i . (p_i + d) / |p_i + d|`` with
+    ``d = R^T (t - c)`` the object-frame offset of the object's origin from the camera
+    (``T_obj = (R, t)``): from the per-grasp constants ``z_i . p_i`` and ``|p_i|^2``, two
+    (N, 3) matrix-vector products give it for all grasps. It differs from the reference
+    by rounding only (below 1e-13 for grasps 5 cm or more from the camera, far below
+    :data:`_MARGIN`; grasps within 1 mm are always checked), so it can pick the few
+    grasps that may be among the best ``MAX_CANDIDATES``; those few are then ranked by
+    the reference computation itself, which gives the same indices in the same order as
+    the full sort. When two of the ranks that decide that order are exactly equal (an
+    order the full sort fixes by its own rules), :meth:`best` returns ``None`` and the
+    caller sorts in full.
+    """
+
+    def __init__(self, grasps: GraspSet) -> None:
+        self.grasps = grasps
+        A = grasps.transforms
+        self._P = np.ascontiguousarray(A[:, :3, 3])
+        self._Z = np.ascontiguousarray(A[:, :3, 2])
+        self._zp = np.einsum("nj,nj->n", self._Z, self._P)
+        self._pp = np.einsum("nj,nj->n", self._P, self._P)
+
+    def best(self, T_obj: np.ndarray, cam_pos: np.ndarray) -> np.ndarray | None:
+        """The indices :func:`_rank_annotations` returns, or ``None`` on a tie."""
+        g, K = self.grasps, MAX_CANDIDATES
+        R, t = T_obj[:3, :3], T_obj[:3, 3]
+        d = R.T @ (t - cam_pos)
+        dist2 = self._pp + 2.0 * (self._P @ d) + d @ d
+        align = (self._zp + self._Z @ d) / np.sqrt(np.maximum(dist2, 1e-300))
+        # Within a millimetre of the camera the formula loses digits: always check those.
+        unsure = dist2 < 1e-6
+        maybe = np.flatnonzero((align > 0.5 - _MARGIN) | unsure)
+        sure = (align[maybe] > 0.5 + _MARGIN) & ~unsure[maybe]
+        if np.count_nonzero(sure) > K:
+            # Every grasp whose true rank can reach the K-th best sure one.
+            rank = g.scores[maybe] * align[maybe]
+            kth = np.partition(rank[sure], -K)[-K]
+            maybe = maybe[(rank >= kth - _MARGIN) | unsure[maybe]]
+        if len(maybe) == 0:
+            return maybe
+        rank = _reference_ranks(g.transforms[maybe], g.scores[maybe], T_obj, cam_pos)
+        order = np.argsort(-rank)[: K + 1]
+        top = rank[order]
+        top = top[np.isfinite(top)]
+        if np.any(top[1:] == top[:-1]):
+            return None
+        order = order[:K]
+        return maybe[order[np.isfinite(rank[order])]]
+
+
+#: Bound on the rounding difference between the two alignment formulas of
+#: :class:`_AnnotationRanker` (dimensionless, on a cosine).
+_MARGIN = 1e-9

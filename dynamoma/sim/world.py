@@ -26,6 +26,7 @@ lets go by hand (tests, scripted drops).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -37,7 +38,7 @@ from dynamoma.kinematics.robot import RobotModel
 from dynamoma.kinematics.rotations import matrix_to_quat, so3_log
 from dynamoma.perception.pointcloud import PinholeIntrinsics
 from dynamoma.sim.depth import RayCastCamera, housing_body
-from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, get_configuration, set_configuration
+from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, set_configuration
 from dynamoma.sim.scene import build_scene
 
 __all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "DEPTH_METHODS", "COLLISION_GROUP"]
@@ -51,6 +52,35 @@ COLLISION_GROUP = 3
 #: How :meth:`World.render_wrist` can make depth and mask (see there).
 DEPTH_METHODS = ("raycast", "egl")
 
+
+def _as_slice(indices) -> slice | list[int]:
+    """``indices`` as a slice when they are consecutive, else as a list."""
+    idx = [int(i) for i in indices]
+    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+        return slice(idx[0], idx[0] + len(idx))
+    return idx
+
+
+def _quat_wxyz(a: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of one rotation matrix: the arithmetic of
+    :func:`dynamoma.kinematics.rotations.matrix_to_quat` (Shepperd's method) without its
+    batch handling and input checks."""
+    t = (a[0, 0] + a[1, 1]) + a[2, 2]
+    if t > 0:
+        s = 2.0 * math.sqrt(t + 1.0)
+        q = [0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s]
+    elif a[0, 0] > a[1, 1] and a[0, 0] > a[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2])
+        q = [(a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s]
+    elif a[1, 1] > a[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2])
+        q = [(a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1])
+        q = [(a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q)
+    q /= math.sqrt(q.dot(q))
+    return q if q[0] >= 0 else -q
 
 @dataclass(frozen=True)
 class HandConfig:
@@ -197,6 +227,15 @@ class World:
         self._finger_bodies = tuple(m.body(b).id for b in ("left_finger", "right_finger"))
         self._finger_joints = tuple(m.joint(j).id for j in robot.gripper_joints)
         self._cam = m.camera(CAMERA_NAME).id
+        # qpos addresses of q = [base (3), arm, fingers]: World.q() reads them at once.
+        self._q_qadr = np.array(self._base_qadr + [m.joint(j).qposadr[0] for j in robot.arm_joints], int)
+        self._finger_qadr = [int(m.joint(j).qposadr[0]) for j in robot.gripper_joints]
+        # Slices where the addresses are consecutive (a slice writes faster than a list).
+        self._arm_ctrl = _as_slice(self._arm_act)
+        self._grip_ctrl = _as_slice(self._grip_act)
+        self._base_qpos = _as_slice(self._base_qadr)
+        self._base_qvel = _as_slice(self._base_vadr)
+        self._vertex_subsets: dict[int, np.ndarray] = {}  # see object_points
         self._renderer = None
         self._render_size = render_size or (robot.camera.width, robot.camera.height)
         self.depth_method = depth_method
@@ -230,8 +269,13 @@ class World:
         mujoco.mj_forward(self.model, self.data)
 
     def q(self) -> np.ndarray:
-        """The robot's measured configuration ``[x, y, theta, arm, gripper opening]``."""
-        return get_configuration(self.robot, self.model, self.data)
+        """The robot's measured configuration ``[x, y, theta, arm, gripper opening]``
+        (m, rad; the opening is the sum of the finger joints, m)."""
+        qpos = self.data.qpos
+        q = np.empty(self.robot.nq)
+        q[:-1] = qpos[self._q_qadr]
+        q[-1] = sum(qpos[a] for a in self._finger_qadr)
+        return q
 
     def object_pose(self) -> np.ndarray:
         """The object's true 4x4 world pose (its mesh frame)."""
@@ -252,10 +296,12 @@ class World:
 
     def object_points(self, n: int = 200) -> np.ndarray:
         """``n`` of the object mesh's vertices (fixed subset), in the world frame (m)."""
-        m = self.model
-        mid = m.geom_dataid[self._obj_geom]
-        V = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
-        V = V[:: max(1, len(V) // n)]
+        V = self._vertex_subsets.get(n)
+        if V is None:  # the model's vertices never change: pick the subset once
+            m = self.model
+            mid = m.geom_dataid[self._obj_geom]
+            V = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+            V = self._vertex_subsets[n] = V[:: max(1, len(V) // n)].copy()
         # Mesh vertices are stored in the geom's frame.
         R_g = self.data.geom_xmat[self._obj_geom].reshape(3, 3)
         return V @ R_g.T + self.data.geom_xpos[self._obj_geom]
@@ -335,53 +381,108 @@ class World:
 
     # ------------------------------------------------------------------ stepping
     def step(self, u: np.ndarray, gripper_opening: float, dt: float) -> None:
-        """Apply the command ``u = [v, omega, arm velocities]`` and a gripper opening (m)
-        for ``dt`` seconds (a whole number of physics steps). The opening is clipped to
-        ``[0, gripper_max]`` and approached at ``HandConfig.gripper_speed``."""
+        """Apply the command ``u = [v, omega, arm velocities]`` (m/s, rad/s, rad/s) and a
+        gripper opening (m) for ``dt`` seconds (a whole number of physics steps). The
+        opening is clipped to ``[0, gripper_max]`` and approached at
+        ``HandConfig.gripper_speed``.
+
+        Everything that does not depend on the simulated state (the base's unicycle arc,
+        the arm servo ramp, the gripper's rate-limited target, the hand's path) is worked
+        out for all sub-steps before the first one, with the same arithmetic as sub-step
+        by sub-step; the loop then only writes it into MuJoCo and steps."""
         u = self.robot.check_u(u)
         if not np.isfinite(gripper_opening):
             raise ValueError(f"gripper opening must be finite, got {gripper_opening!r}")
-        n = int(round(dt / self.physics_dt))
-        if n < 1 or abs(n * self.physics_dt - dt) > 1e-9:
-            raise ValueError(f"dt = {dt} s is not a whole number of physics steps of {self.physics_dt} s")
-        robot = self.robot
+        h = self.physics_dt
+        n = int(round(dt / h))
+        if n < 1 or abs(n * h - dt) > 1e-9:
+            raise ValueError(f"dt = {dt} s is not a whole number of physics steps of {h} s")
+        robot, data = self.robot, self.data
         arm_start = self._arm_target
         self._arm_target = np.clip(self._arm_target + u[2:] * dt, robot.arm_lower, robot.arm_upper)
-        width = float(np.clip(gripper_opening, 0.0, robot.gripper_max))
-        max_change = self.hand.gripper_speed * self.physics_dt
-        n_fingers = max(len(self._grip_act), 1)
-        q3 = np.concatenate([self._q_base, np.zeros(robot.n_arm + 1)])
-        ub = np.concatenate([u[:2], np.zeros(robot.n_arm)])
         # Velocity feed-forward: with ctrl = target + (kv / kp) qd_cmd the servo force is
         # kp (target - q) + kv (qd_cmd - qd), which tracks a ramp without lag.
-        feedforward = self._kv_over_kp * u[2:]
-        if self.held:  # the hand's path over this step, sampled once (cheap to blend)
-            T_end = self._mesh_pose(self.time + n * self.physics_dt)
-            p0, p1 = self.data.mocap_pos[self._hand_mocap].copy(), T_end[:3, 3]
-            q0, q1 = self.data.mocap_quat[self._hand_mocap].copy(), matrix_to_quat(T_end[:3, :3], "wxyz")
-            if q0 @ q1 < 0:
-                q1 = -q1
+        k1 = np.arange(1, n + 1, dtype=float)[:, None]  # sub-step k + 1
+        arm_ctrl = arm_start + (self._arm_target - arm_start) * k1 / n + self._kv_over_kp * u[2:]
+        grip_ctrl = self._gripper_ramp(float(np.clip(gripper_opening, 0.0, robot.gripper_max)), n)
+        base_q, base_qd = self._base_arc(float(u[0]), float(u[1]), n)
+        hand = self._hand_path(n) if self.held else None
+        arm_i, grip_i, bq_i, bv_i = self._arm_ctrl, self._grip_ctrl, self._base_qpos, self._base_qvel
+        ctrl, qpos, qvel = data.ctrl, data.qpos, data.qvel
+        model, mocap_pos, mocap_quat, m = self.model, data.mocap_pos, data.mocap_quat, self._hand_mocap
+        mj_step = mujoco.mj_step
         for k in range(n):
-            ramp = arm_start + (self._arm_target - arm_start) * (k + 1) / n
-            self.data.ctrl[self._arm_act] = ramp + feedforward
-            self._width_target += float(np.clip(width - self._width_target, -max_change, max_change))
-            self.data.ctrl[self._grip_act] = self._width_target / n_fingers
-            q3 = robot.integrate(q3, ub, self.physics_dt)
-            self.data.qpos[self._base_qadr] = q3[:3]
-            th = q3[2]
-            self.data.qvel[self._base_vadr] = [u[0] * np.cos(th), u[0] * np.sin(th), u[1]]
-            mujoco.mj_step(self.model, self.data)
-            self.time += self.physics_dt
-            if self.held:
-                f = (k + 1) / n
-                qh = (1.0 - f) * q0 + f * q1
-                self.data.mocap_pos[self._hand_mocap] = (1.0 - f) * p0 + f * p1
-                self.data.mocap_quat[self._hand_mocap] = qh / np.linalg.norm(qh)
-        self._q_base = q3[:3].copy()
-        self.data.qpos[self._base_qadr] = self._q_base
-        mujoco.mj_forward(self.model, self.data)
+            ctrl[arm_i] = arm_ctrl[k]
+            ctrl[grip_i] = grip_ctrl[k]
+            qpos[bq_i] = base_q[k]
+            qvel[bv_i] = base_qd[k]
+            mj_step(model, data)
+            if hand is not None:
+                mocap_pos[m] = hand[0][k]
+                mocap_quat[m] = hand[1][k]
+        for _ in range(n):
+            self.time += h
+        self._q_base = base_q[-1].copy()
+        qpos[bq_i] = self._q_base
+        mujoco.mj_forward(model, data)
         if self.held:
             self._update_grip()
+
+    def _gripper_ramp(self, width: float, n: int) -> list[float]:
+        """Each finger's servo target (m) over the next ``n`` physics steps: the opening
+        moves toward ``width`` (m) by at most ``gripper_speed * physics_dt`` per step."""
+        max_change = self.hand.gripper_speed * self.physics_dt
+        n_fingers = max(len(self._grip_act), 1)
+        w = self._width_target
+        out = []
+        for _ in range(n):
+            w += min(max(width - w, -max_change), max_change)
+            out.append(w / n_fingers)
+        self._width_target = w
+        return out
+
+    def _base_arc(self, v: float, w: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The base's planar pose ``(x, y, theta)`` (m, rad) after each of the next ``n``
+        physics steps of the command ``(v, w)`` (m/s, rad/s), integrated step by step as
+        :meth:`RobotModel.integrate` does (the exact unicycle arc), and its joint velocity
+        ``(vx, vy, w)`` in the world frame at each of them; (n, 3) arrays."""
+        h = self.physics_dt
+        x, y, th = (float(c) for c in self._q_base)
+        dth = w * h
+        poses = np.empty((n, 3))
+        for k in range(n):
+            if abs(dth) < 1e-9:
+                # Straight-line limit of the arc (second order in dth).
+                x += v * h * (math.cos(th) - 0.5 * dth * math.sin(th))
+                y += v * h * (math.sin(th) + 0.5 * dth * math.cos(th))
+            else:
+                r = v / w
+                x += r * (math.sin(th + dth) - math.sin(th))
+                y += r * (math.cos(th) - math.cos(th + dth))
+            th = th + dth
+            poses[k] = x, y, th
+        vel = np.empty((n, 3))
+        vel[:, 0] = v * np.cos(poses[:, 2])
+        vel[:, 1] = v * np.sin(poses[:, 2])
+        vel[:, 2] = w
+        return poses, vel
+
+    def _hand_path(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The hand's mocap position (n, 3) and unit quaternion (n, 4, wxyz) after each of
+        the next ``n`` physics steps: the motion's pose at the end of the control step,
+        sampled once, blended linearly from the hand's current pose (cheap, and close
+        to the motion over one control step)."""
+        T_end = self._mesh_pose(self.time + n * self.physics_dt)
+        p0, p1 = self.data.mocap_pos[self._hand_mocap].copy(), T_end[:3, 3]
+        q0, q1 = self.data.mocap_quat[self._hand_mocap].copy(), _quat_wxyz(T_end[:3, :3])
+        if q0 @ q1 < 0:
+            q1 = -q1
+        f = (np.arange(1, n + 1) / n)[:, None]
+        pos = (1.0 - f) * p0 + f * p1
+        quat = (1.0 - f) * q0 + f * q1
+        for k in range(n):
+            quat[k] /= math.sqrt(quat[k].dot(quat[k]))
+        return pos, quat
 
     def _mesh_pose(self, t: float) -> np.ndarray:
         return self.motion.pose(t) @ self._T_center_mesh
