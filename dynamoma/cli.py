@@ -133,8 +133,11 @@ def _bench_env(args: argparse.Namespace) -> int:
 
 
 def _build_grasps(args: argparse.Namespace) -> int:
-    from dynamoma.perception.annotations import build_cache
+    from dynamoma.perception.annotations import build_cache, check_cache_dir
 
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    check_cache_dir(args.cache, write=True)  # a read-only or misplaced folder fails before the build
     build_cache(names=args.objects or None, cache_dir=args.cache, seed=args.seed, workers=args.workers)
     return 0
 
@@ -150,6 +153,7 @@ def _build_collision(args: argparse.Namespace) -> int:
 def _benchmark(args: argparse.Namespace) -> int:
     import time
 
+    from dynamoma.sim.backends import BackendUnavailable
     from dynamoma.sim.runner import BENCHMARK_SETTINGS, BenchmarkInterrupted, run_benchmark
     from dynamoma.sim.scenarios import load_scenario
 
@@ -157,11 +161,16 @@ def _benchmark(args: argparse.Namespace) -> int:
         raise ValueError("--scenario replaces the presets: do not give --setting with it")
     if args.workers < 1:
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    if args.address and args.backend != "ray":
+        raise ValueError("--address is the Ray cluster to run on: give it with --backend ray")
     if args.trials < 1:
         raise ValueError(f"--trials must be at least 1, got {args.trials}")
     controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
     if not controllers:
         raise ValueError("--controller: give at least one controller name")
+    from dynamoma.perception.annotations import check_cache_dir
+
+    check_cache_dir(args.cache, write=False)  # a missing entry is built (and checked) when needed
     scenario = load_scenario(args.scenario) if args.scenario else None
     settings = None
     if scenario is None:
@@ -180,8 +189,8 @@ def _benchmark(args: argparse.Namespace) -> int:
     try:
         payload = run_benchmark(
             settings, controllers, args.trials, seed_offset=args.seed_offset, workers=args.workers,
-            scenario=scenario, grasp_source=args.grasp_source, cache_dir=args.cache, out=out,
-            json_path=args.json, resume=args.resume, overwrite=args.overwrite,
+            backend=args.backend, address=args.address, scenario=scenario, grasp_source=args.grasp_source,
+            cache_dir=args.cache, out=out, json_path=args.json, resume=args.resume, overwrite=args.overwrite,
         )
     except BenchmarkInterrupted:
         print("dynamoma benchmark: interrupted; finished trials are kept (continue with --resume)", file=sys.stderr)
@@ -192,6 +201,9 @@ def _benchmark(args: argparse.Namespace) -> int:
     except RuntimeError as exc:
         print(f"dynamoma benchmark: error: {exc}", file=sys.stderr)
         return 1
+    except BackendUnavailable as exc:  # --backend ray without Ray installed
+        print(f"dynamoma benchmark: error: {exc}", file=sys.stderr)
+        return 2
     for ctrl, err in payload["failed_controllers"].items():
         print(f"dynamoma benchmark: error: every trial of {ctrl!r} crashed, e.g. {err}", file=sys.stderr)
     return 1 if payload["failed_controllers"] else 0
@@ -373,7 +385,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed-offset", type=int, default=None,
                    help="first episode seed (default: the scenario's seed, 0 for the presets; a scenario "
                    "file's non-zero seed and a different --seed-offset is an error)")
-    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
+    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)),
+                   help="worker processes (local backend), or the CPUs of the Ray instance started without "
+                   "--address")
+    s.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local: a process pool on this machine (default); ray: one Ray task per trial "
+                   "(needs pip install -e '.[cluster]'); a trial whose worker dies is retried once, then "
+                   "recorded as failed")
+    s.add_argument("--address", default=None,
+                   help="with --backend ray: an existing Ray cluster (e.g. auto, or HEAD_IP:6379); without it "
+                   "Ray starts on this machine with --workers CPUs")
     s.add_argument("--grasp-source", default="camera", choices=["camera", "annotations"],
                    help="camera: render depth and run the detector; annotations: faster, no rendering")
     s.add_argument("--cache", help="grasp annotation cache folder")

@@ -24,7 +24,10 @@ the sampling).
 The cache holds one ``.npz`` per object and configuration:
 ``<cache_dir>/<name>_<key>.npz``, where ``key`` hashes the mesh, the configuration, the
 gripper and the seed. ``cache_dir`` defaults to ``$DYNAMOMA_GRASP_CACHE``, else
-``$DYNAMOMA_CACHE/grasps``, else ``~/.cache/dynamoma/grasps``.
+``$DYNAMOMA_CACHE/grasps``, else ``~/.cache/dynamoma/grasps``; :func:`check_cache_dir`
+rejects one that is not a folder, or not writable when something must be built, before
+any work. A cached file that cannot be read or disagrees with itself (say, 0 grasps but
+marked graspable) is rebuilt.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ __all__ = [
     "ObjectGrasps",
     "AnnotationSummary",
     "default_cache_dir",
+    "check_cache_dir",
     "sample_surface",
     "farthest_point_sampling",
     "annotate_mesh",
@@ -165,6 +169,43 @@ def default_cache_dir() -> Path:
     if os.environ.get("DYNAMOMA_CACHE"):
         return Path(os.environ["DYNAMOMA_CACHE"]).expanduser() / "grasps"
     return Path("~/.cache/dynamoma/grasps").expanduser()
+
+
+def check_cache_dir(cache_dir: str | os.PathLike | None = None, write: bool = True) -> Path:
+    """The cache folder (``cache_dir`` or :func:`default_cache_dir`), checked before any work.
+
+    Raises ``ValueError`` naming the folder (and the environment variable it came from)
+    when it, or the nearest existing folder above it, is not a folder, or when ``write``
+    and the folder could not be created or written. Creates nothing.
+    """
+    if cache_dir is not None:
+        folder, source = Path(cache_dir).expanduser(), "grasp cache folder"
+    else:
+        folder = default_cache_dir()
+        var = next((v for v in ("DYNAMOMA_GRASP_CACHE", "DYNAMOMA_CACHE") if os.environ.get(v)), None)
+        source = f"grasp cache folder (from ${var}={os.environ[var]})" if var else "grasp cache folder"
+    existing = folder
+    while not existing.exists() and existing.parent != existing:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{source} {folder}: {existing} is a file, not a folder")
+    if write and not os.access(existing, os.W_OK | os.X_OK):
+        what = "is not writable" if existing == folder else f"cannot be created ({existing} is not writable)"
+        raise ValueError(f"{source} {folder} {what}")
+    return folder
+
+
+def _check_stored(og: ObjectGrasps, key: str, cfg: AnnotationConfig) -> None:
+    """Raise ``ValueError`` unless a loaded cache entry is consistent with its meta and key."""
+    n = len(og.grasps)
+    if og.key != key:
+        raise ValueError(f"cache key {og.key!r} is not the file's {key!r}")
+    if len(og.mu) != n:
+        raise ValueError(f"{len(og.mu)} friction values for {n} grasps")
+    if og.graspable and n < cfg.min_grasps:
+        raise ValueError(f"marked graspable with {n} grasps (< min_grasps={cfg.min_grasps})")
+    if n and not (np.isfinite(og.grasps.transforms).all() and np.isfinite(og.mu).all()):
+        raise ValueError("non-finite grasp poses or friction values")
 
 
 # --------------------------------------------------------------------------------------
@@ -384,13 +425,16 @@ def load_annotations(
         name = name or "mesh"
         mesh_bytes = np.ascontiguousarray(mesh.vertices, float).tobytes() + np.ascontiguousarray(mesh.faces).tobytes()
     key = _cache_key(mesh_bytes, cfg, g, seed)
-    folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    folder = check_cache_dir(cache_dir, write=False)
     path = folder / f"{name}_{key}.npz"
     if path.exists() and not rebuild:
         try:
-            return ObjectGrasps.load(path)
-        except Exception:  # a corrupt or truncated file: rebuild it
+            og = ObjectGrasps.load(path)
+            _check_stored(og, key, cfg)
+            return og
+        except Exception:  # a corrupt, truncated or inconsistent file: rebuild it
             pass
+    check_cache_dir(cache_dir, write=True)  # before the build, not after it
     if mesh is None:
         mesh = load_mesh(name)
     out = annotate_mesh(mesh, cfg, g, seed=seed, name=name)
@@ -431,6 +475,7 @@ def build_cache(
     names = [resolve_name(n) for n in (object_names() if names is None else names)]
     if workers < 1:
         raise ValueError("workers must be >= 1")
+    check_cache_dir(cache_dir, write=True)
     jobs = [(n, cache_dir, seed, config, geometry, rebuild) for n in names]
     from tqdm.auto import tqdm
 

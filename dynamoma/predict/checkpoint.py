@@ -8,8 +8,10 @@
 command, seed, data size, metrics).
 
 Loading raises ``ValueError`` with the reason for a file that is not a torch file, not
-a predictor checkpoint, of another format version, or whose weights do not fit its
-configuration.
+a predictor checkpoint, of another format version, whose weights do not fit its
+configuration, or whose ``feature_config`` disagrees in a value (say ``history_dt``) with
+the collection config of the data it was trained on (``meta["data_meta"]["collect_config"]``,
+when recorded): see :func:`check_feature_config`.
 """
 
 from __future__ import annotations
@@ -24,10 +26,40 @@ from dynamoma.predict.features import FeatureConfig
 from dynamoma.predict.model import ModelConfig, TrajectoryDenoiser
 from dynamoma.predict.normalize import RangeNormalizer
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "save_checkpoint", "load_checkpoint"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "FEATURE_FIELDS", "save_checkpoint", "load_checkpoint",
+           "check_feature_config", "training_data_config"]
 
 FORMAT = "dynamoma.predictor"
 FORMAT_VERSION = 1
+#: Feature fields a data set's collection config fixes: a predictor must use the same values.
+FEATURE_FIELDS = ("horizon", "dt", "history_len", "history_dt", "max_candidates")
+
+
+def check_feature_config(features: FeatureConfig, data_config: dict | None, what: str) -> None:
+    """Raise ``ValueError`` naming every field of :data:`FEATURE_FIELDS` whose value in
+    ``features`` differs from ``data_config`` (a collection config; ``None`` or a missing
+    field: not checked). ``what`` names the two sides in the message."""
+    if not isinstance(data_config, dict):
+        return
+    bad = []
+    for name in FEATURE_FIELDS:
+        if name not in data_config:
+            continue
+        mine, theirs = getattr(features, name), data_config[name]
+        try:
+            same = abs(float(mine) - float(theirs)) <= 1e-9 * max(1.0, abs(float(theirs)))
+        except (TypeError, ValueError):
+            same = False
+        if not same:
+            bad.append(f"{name} = {mine!r} (data: {theirs!r})")
+    if bad:
+        raise ValueError(f"{what}: feature_config differs from the data's collection config: {'; '.join(bad)}")
+
+
+def training_data_config(meta: dict | None) -> dict | None:
+    """The collection config of the training data recorded in a checkpoint's ``meta``, or ``None``."""
+    c = ((meta or {}).get("data_meta") or {}).get("collect_config")
+    return c if isinstance(c, dict) else None
 
 
 def save_checkpoint(path: str | Path, core: PredictorCore, features: FeatureConfig, meta: dict | None = None) -> Path:
@@ -99,4 +131,6 @@ def load_checkpoint(path: str | Path) -> tuple[PredictorCore, FeatureConfig, dic
         raise ValueError(f"{path}: network weights do not match the configuration: {exc}") from None
     model.eval()
     core = PredictorCore(model, dcfg, norm, blob.get("anchors"))  # raises ValueError on bad anchors
-    return core, fcfg, dict(blob.get("meta") or {})
+    meta = dict(blob.get("meta") or {})
+    check_feature_config(fcfg, training_data_config(meta), f"{path} (against its training data)")
+    return core, fcfg, meta

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dynamoma.predict.checkpoint import load_checkpoint
+from dynamoma.predict.checkpoint import check_feature_config, load_checkpoint, training_data_config
 from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
@@ -57,6 +57,7 @@ class LearnedPredictor:
                  num_threads: int | None = 1, jit: bool = True) -> None:
         if self.method and core.method != self.method:
             raise ValueError(f"{type(self).__name__} needs a {self.method!r} checkpoint, got {core.method!r}")
+        check_feature_config(features, training_data_config(meta), f"{type(self).__name__} (against its training data)")
         self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
         self.num_threads, self.jit = num_threads, jit
         self._traced = None  # TorchScript traces (encoder, denoiser) for batch 1 (half the CPU time)

@@ -21,7 +21,9 @@ and over all frames:
   ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``.
 
 The baselines see the same history as the learned predictors (the grid of the data, NaN
-rows dropped).
+rows dropped). A checkpoint whose feature config differs from the data's collection
+config in any of :data:`~dynamoma.predict.checkpoint.FEATURE_FIELDS` (say ``history_dt``)
+is refused with a ``ValueError`` naming the field.
 """
 
 from __future__ import annotations
@@ -138,6 +140,7 @@ def _default_checkpoints() -> list[Path]:
 
 def main(data: str, checkpoints: list[str] | None = None, json_path: str | None = None, figure: str | None = None,
          max_frames: int = 0, latency_calls: int = 200) -> int:
+    from dynamoma.predict.checkpoint import check_feature_config
     from dynamoma.predict.diffusion import load_predictor
 
     d = load_split(data)
@@ -157,6 +160,7 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     for p, lp in zip(paths, learned):
         if lp.horizon != T or abs(lp.dt - dt) > 1e-9:
             raise ValueError(f"{p}: predicts {lp.horizon} x {lp.dt} s, the data has {T} x {dt} s")
+        check_feature_config(lp.features, cfg, f"{p} (against {data})")
         name = NAMES.get(lp.core.method, lp.core.method)
         while name in preds:
             name += "'"

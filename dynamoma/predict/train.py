@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import sys
 import time
 import tomllib
@@ -25,9 +26,9 @@ import torch
 
 from dynamoma.predict.anchors import fit_anchors
 from dynamoma.predict.checkpoint import save_checkpoint
-from dynamoma.predict.core import DiffusionConfig, PredictorCore
+from dynamoma.predict.core import METHODS, DiffusionConfig, PredictorCore
 from dynamoma.predict.data import SequenceData, load_split
-from dynamoma.predict.features import (FeatureConfig, encode_history, mirror_context, mirror_trajectories,
+from dynamoma.predict.features import (PRIORS, FeatureConfig, encode_history, mirror_context, mirror_trajectories,
                                       stack_features, world_to_frame)
 from dynamoma.predict.model import ModelConfig, TrajectoryDenoiser
 from dynamoma.predict.normalize import RangeNormalizer
@@ -71,21 +72,76 @@ class TrainConfig:
     threads: int = 1
     progress: bool = True
 
+    def __post_init__(self) -> None:
+        """Check types and ranges up front: ``ValueError`` naming the field."""
+        for f in fields(self):
+            v, kind = getattr(self, f.name), f.type
+            if kind == "bool":
+                ok = isinstance(v, bool)
+            elif kind == "int":
+                ok = isinstance(v, numbers.Integral) and not isinstance(v, bool)
+            elif kind == "float":
+                ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                if ok:
+                    object.__setattr__(self, f.name, float(v))
+            else:
+                ok = isinstance(v, str)
+            if not ok:
+                raise ValueError(f"training config field {f.name!r} must be {_KIND_NAMES[kind]}, got {v!r}")
+        for name, choices in _CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise ValueError(f"training config field {name!r} must be one of {choices}, got {getattr(self, name)!r}")
+        for name, low, strict in _LOWER_BOUNDS:
+            v = getattr(self, name)
+            if v < low or (strict and v == low):
+                raise ValueError(f"training config field {name!r} must be {'>' if strict else '>='} {low}, got {v!r}")
+        if not self.dropout < 1.0:
+            raise ValueError(f"training config field 'dropout' must be < 1, got {self.dropout!r}")
+        if self.d_model % self.n_heads:
+            raise ValueError(f"training config field 'd_model' ({self.d_model}) must be divisible by "
+                             f"'n_heads' ({self.n_heads})")
+
     @classmethod
     def from_args(cls, args) -> "TrainConfig":
+        """The defaults, then the ``--config`` TOML file, then the flags given; a file that
+        is not TOML, an unknown key or a bad value raises ``ValueError`` naming it."""
         cfg = cls()
-        if getattr(args, "config", None):
-            with open(args.config, "rb") as f:
-                d = tomllib.load(f)
+        path = getattr(args, "config", None)
+        if path:
+            try:
+                with open(path, "rb") as f:
+                    d = tomllib.load(f)
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise ValueError(f"{path}: not a valid TOML file ({exc})") from None
+            except IsADirectoryError:
+                raise ValueError(f"{path}: is a folder, not a TOML file") from None
             unknown = set(d) - {f.name for f in fields(cls)}
             if unknown:
-                raise ValueError(f"{args.config}: unknown training config keys {sorted(unknown)}")
-            cfg = replace(cfg, **d)
+                raise ValueError(f"{path}: unknown training config keys {sorted(unknown)}")
+            try:
+                cfg = replace(cfg, **d)
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from None
         for name in ("data", "out", "method", "seed", "minutes", "epochs", "num_modes"):
             v = getattr(args, name, None)
             if v is not None:
-                cfg = replace(cfg, **{name: v})
+                try:
+                    cfg = replace(cfg, **{name: v})
+                except ValueError as exc:
+                    raise ValueError(f"--{name.replace('_', '-')}: {exc}") from None
         return cfg
+
+
+_KIND_NAMES = {"bool": "true or false", "int": "an integer", "float": "a finite number", "str": "a string"}
+_CHOICES = {"method": METHODS, "cls_loss": ("bce", "focal"), "assign": ("full", "position"),
+            "cls_target": ("anchor", "prediction"), "select": ("argmax", "risk"), "prior": PRIORS}
+# (field, bound, strict): the field must be > bound (strict) or >= bound.
+_LOWER_BOUNDS = (("num_modes", 1, False), ("d_model", 1, False), ("n_heads", 1, False), ("n_layers", 1, False),
+                 ("ffn_dim", 1, False), ("batch_size", 1, False), ("lr", 0.0, True), ("weight_decay", 0.0, False),
+                 ("epochs", 1, False), ("minutes", 0.0, True), ("val_every", 1, False), ("cls_weight", 0.0, False),
+                 ("dropout", 0.0, False), ("patience", 0, False), ("prior_window", 0.0, True),
+                 ("trunc_steps", 1, False), ("infer_steps", 1, False), ("vanilla_steps", 1, False),
+                 ("threads", 0, False))
 
 
 def prepare(data: SequenceData, fcfg: FeatureConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:

@@ -10,19 +10,20 @@ seed and a different ``seed_offset`` is an error (a file seed of 0 counts as uns
 A trial that raises is recorded as a failed trial with its error, never a lost run;
 Ctrl-C keeps every finished trial (they are on disk) and prints the partial table;
 ``resume`` skips the trials already recorded. See ``docs/benchmark/README.md``.
+
+Where trials run is the backend's business (:mod:`dynamoma.sim.backends`: a local process
+pool, or a Ray cluster); the records, the file, its lock and the resume logic are this
+module's, the same for every backend.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import multiprocessing
 import os
-import signal
 import time
 import traceback
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
@@ -46,6 +47,7 @@ __all__ = [
     "BenchmarkInterrupted",
     "aggregate",
     "default_summary_path",
+    "failed_record",
     "format_table",
     "load_records",
     "mean_interval",
@@ -124,6 +126,16 @@ def _failed_result(scenario: Scenario) -> dict[str, Any]:
     )
 
 
+def failed_record(scenario: Scenario, controller: str, seed: int, grasp_source: str, error: str,
+                  tb: str | None = None, wall_s: float | None = None) -> dict[str, Any]:
+    """The record of a trial that failed with ``error`` (every metric a failure), e.g. one
+    whose worker process died (``wall_s`` ``None``: not measured)."""
+    record = _record_header(scenario, controller, seed, grasp_source)
+    record.update(_failed_result(scenario))
+    record.update(wall_s=wall_s, error=error, traceback=tb)
+    return to_json(record)
+
+
 def run_trial(scenario: Scenario, controller: str, seed: int, grasp_source: str = "camera",
               cache_dir: str | None = None, env_cache: dict | None = None,
               episode_fn: EpisodeFn = play_episode) -> dict[str, Any]:
@@ -147,21 +159,6 @@ def run_trial(scenario: Scenario, controller: str, seed: int, grasp_source: str 
     record.update(result)
     record.update(wall_s=time.perf_counter() - t0, error=error, traceback=tb)
     return to_json(record)
-
-
-_WORKER_ENVS: dict = {}
-
-
-def _init_worker() -> None:
-    """Worker processes leave Ctrl-C to the parent, which terminates them."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def _worker(job: tuple) -> dict[str, Any]:
-    episode_fn, scenario, controller, seed, grasp_source, cache_dir = job
-    return run_trial(scenario, controller, seed, grasp_source, cache_dir, env_cache=_WORKER_ENVS,
-                     episode_fn=episode_fn)
 
 
 # ------------------------------------------------------------------ statistics
@@ -357,33 +354,6 @@ def _check_resumable(old: Sequence[dict[str, Any]], scenarios: Sequence[Scenario
             raise ValueError(f"scenario {r['setting']!r} differs from the one recorded in {path}; use a new --out")
 
 
-def _run_jobs(jobs: list[tuple], workers: int, sink: Callable[[dict[str, Any]], None]) -> None:
-    """Run ``jobs`` and pass each record to ``sink`` as it finishes. On any exception
-    (Ctrl-C included) pending jobs are cancelled and worker processes terminated."""
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            sink(_worker(job))
-        return
-    # forkserver: workers start from a clean process, not a fork of this one, which may
-    # hold torch's thread pool (built agents) -- a forked child then deadlocks in torch.
-    ctx = multiprocessing.get_context("forkserver")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker)
-    futures = []
-    try:
-        futures = [pool.submit(_worker, job) for job in jobs]
-        for fut in as_completed(futures):
-            sink(fut.result())
-    except BaseException:
-        for f in futures:
-            f.cancel()
-        for p in list(getattr(pool, "_processes", {}).values()):  # no public API before 3.14
-            if p.is_alive():
-                p.terminate()
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
 @contextlib.contextmanager
 def _progress(total: int, enabled: bool) -> Iterator[Any]:
     from tqdm import tqdm
@@ -402,6 +372,8 @@ def run_benchmark(
     *,
     seed_offset: int | None = None,
     workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
     scenario: Scenario | None = None,
     grasp_source: str = "camera",
     cache_dir: str | None = None,
@@ -427,11 +399,20 @@ def run_benchmark(
     :func:`default_summary_path` of ``out``). The table and summary cover the planned
     trials, old and new.
 
+    ``backend``: where the trials run (:mod:`dynamoma.sim.backends`): ``"local"`` (serial
+    with one worker, else ``workers`` processes) or ``"ray"`` (one Ray task per trial on
+    the cluster at ``address``, else on a local Ray instance with ``workers`` CPUs; a
+    trial whose worker died is retried once, then recorded as failed). The records are
+    the same on both, trial by trial. ``ImportError`` (:class:`~dynamoma.sim.backends.BackendUnavailable`)
+    for ``"ray"`` without Ray installed.
+
     Every agent is built once up front (``ValueError`` if one cannot be). Ctrl-C
     raises :class:`BenchmarkInterrupted` after printing the partial table and writing
     the summary. ``episode_fn`` replaces :func:`play_episode` (tests; must be picklable
-    with ``workers > 1``); the annotation warm-up runs only for :func:`play_episode`.
+    with ``workers > 1`` or Ray); the annotation warm-up runs only for :func:`play_episode`.
     """
+    from dynamoma.sim.backends import BackendError, make_backend
+
     controllers = list(controllers)
     if not controllers or any(not isinstance(c, str) or not c.strip() for c in controllers):
         raise ValueError(f"controllers must be non-empty names, got {controllers!r}")
@@ -448,6 +429,7 @@ def run_benchmark(
     if resume and out is None:
         raise ValueError("resume needs the records file (out)")
     scenarios = _scenarios(settings, scenario, seed_offset)
+    executor = make_backend(backend, workers, address)
     _build_agents(controllers)
 
     out_path = None if out is None else check_output(out, exists_ok=resume or overwrite)
@@ -460,7 +442,8 @@ def run_benchmark(
     plan = [(sc, ctrl, sc.seed + i) for ctrl in controllers for sc in scenarios for i in range(trials)]
     planned = {(ctrl, sc.name, seed) for sc, ctrl, seed in plan}
     t0 = time.perf_counter()
-    with RecordFile(out_path, overwrite=overwrite) if out_path else contextlib.nullcontext() as rf:
+    # The backend connects (a Ray cluster) before the records file is opened and locked.
+    with executor, RecordFile(out_path, overwrite=overwrite) if out_path else contextlib.nullcontext() as rf:
         old = load_records(out_path) if out_path is not None and resume else []
         _check_resumable(old, scenarios, grasp_source, out_path)
         done = {trial_key(r): r for r in old if trial_key(r) in planned}
@@ -482,12 +465,12 @@ def run_benchmark(
             _warm_annotation_cache(scenarios, cache_dir)
         with _progress(len(jobs), progress and bool(jobs)) as bar:
             try:
-                _run_jobs(jobs, workers, sink)
-            except (KeyboardInterrupt, BrokenProcessPool) as exc:
+                executor.run(jobs, sink)
+            except (KeyboardInterrupt, BrokenProcessPool, BackendError) as exc:
                 stop = exc
     records = list(done.values()) + new
     payload = _summarize(records, scenarios, controllers, trials, grasp_source, out_path, len(plan))
-    payload.update(wall_s=time.perf_counter() - t0, new_trials=len(new), outside_plan=outside,
+    payload.update(wall_s=time.perf_counter() - t0, backend=backend, new_trials=len(new), outside_plan=outside,
                    interrupted=isinstance(stop, KeyboardInterrupt))
     print(format_table(payload["results"], [sc.name for sc in scenarios]))
     if outside:
@@ -500,6 +483,8 @@ def run_benchmark(
         print(f"wrote {summary}" + (f" (records: {out_path})" if out_path else ""))
     if isinstance(stop, KeyboardInterrupt):
         raise BenchmarkInterrupted(payload)
+    if isinstance(stop, BackendError):
+        raise RuntimeError(f"{stop}; the finished trials are kept, rerun with --resume to continue") from stop
     if stop is not None:
         raise RuntimeError(f"a worker process died ({stop}); the finished trials are kept, "
                            "rerun with --resume to continue") from stop

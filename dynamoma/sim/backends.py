@@ -1,0 +1,247 @@
+"""Where the benchmark's trials run: a local process pool (the default) or a Ray cluster.
+
+A backend takes the runner's jobs and hands each finished trial's record to the runner's
+``sink`` (the one that appends to the JSONL file); it owns no records, no lock and no
+resume logic -- those stay in :func:`dynamoma.sim.runner.run_benchmark`, whatever the
+backend. A job is ``(episode_fn, scenario, controller, seed, grasp_source, cache_dir)``
+and its record is :func:`dynamoma.sim.runner.run_trial`'s, so a trial gives the same
+record on every backend (its seed is in the job; nothing depends on which worker runs it).
+
+- :class:`LocalBackend`: serial with one worker, else a ``forkserver`` process pool.
+  A worker process that dies stops the run (:class:`BrokenProcessPool`); the finished
+  trials are kept and ``--resume`` continues.
+- :class:`RayBackend`: one Ray task per trial (``ray.remote`` with ``num_cpus=1``); Ray
+  reuses its worker processes, each keeping its environments between trials like a local
+  worker. A worker that dies (a crash, the OOM killer, a lost node) costs only its
+  current trial, which Ray retries once (``max_retries``); if the retry dies too, the
+  trial is recorded as failed with the error. Losing the cluster itself raises
+  :class:`BackendError` (finished trials kept, ``--resume`` continues).
+
+Ray is an optional dependency (``pip install -e '.[cluster]'``); it is imported only when
+the Ray backend runs.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, Callable, Sequence
+
+from dynamoma.sim.runner import failed_record, run_trial
+
+__all__ = ["BACKENDS", "RAY_TASK_RETRIES", "BackendError", "BackendUnavailable", "LocalBackend", "RayBackend", "make_backend", "require_ray"]
+
+BACKENDS = ("local", "ray")
+RAY_TASK_RETRIES = 1  # a trial whose worker died is run once more, then recorded as failed
+_RAY_LOCAL_OBJECT_STORE = 256 * 1024**2  # records are small: a locally started Ray needs little shared memory
+
+Job = tuple
+Sink = Callable[[dict[str, Any]], None]
+
+
+class BackendError(RuntimeError):
+    """The backend lost what runs the trials (not one trial); finished trials are kept."""
+
+
+class BackendUnavailable(ImportError):
+    """The backend's optional dependency is not installed (the message says how to)."""
+
+
+# ------------------------------------------------------------------ in a worker
+_WORKER_ENVS: dict = {}  # one environment per (scenario, source, cache), kept between trials
+
+
+def _init_worker() -> None:
+    """Worker processes leave Ctrl-C to the parent, which terminates them."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job in this process (reusing this process's environments); its record."""
+    episode_fn, scenario, controller, seed, grasp_source, cache_dir = job
+    return run_trial(scenario, controller, seed, grasp_source, cache_dir, env_cache=_WORKER_ENVS,
+                     episode_fn=episode_fn)
+
+
+def _ray_trial(job: Job) -> dict[str, Any]:
+    """The body of the Ray task: one trial in a Ray worker process."""
+    os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo makes a context (a cluster may not set it)
+    return run_job(job)
+
+
+# ------------------------------------------------------------------ local
+class LocalBackend:
+    """Serial with ``workers <= 1`` (or one job), else a pool of ``workers`` processes."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 1) -> None:
+        self.workers = int(workers)
+
+    def __enter__(self) -> "LocalBackend":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def run(self, jobs: Sequence[Job], sink: Sink) -> None:
+        """Run ``jobs`` and pass each record to ``sink`` as it finishes. On any exception
+        (Ctrl-C included) pending jobs are cancelled and worker processes terminated."""
+        jobs = list(jobs)
+        if self.workers <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                sink(run_job(job))
+            return
+        # forkserver: workers start from a clean process, not a fork of this one, which may
+        # hold torch's thread pool (built agents) -- a forked child then deadlocks in torch.
+        ctx = multiprocessing.get_context("forkserver")
+        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx,
+                                   initializer=_init_worker)
+        futures = []
+        try:
+            futures = [pool.submit(run_job, job) for job in jobs]
+            for fut in as_completed(futures):
+                sink(fut.result())
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            for p in list(getattr(pool, "_processes", {}).values()):  # no public API before 3.14
+                if p.is_alive():
+                    p.terminate()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+# ------------------------------------------------------------------ Ray
+def require_ray() -> Any:
+    """The ``ray`` module, or :class:`BackendUnavailable` (an ``ImportError``) that says
+    how to install it."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise BackendUnavailable("the Ray backend needs Ray, an optional dependency: pip install -e '.[cluster]' "
+                          "(or pip install -c constraints.txt ray)") from exc
+    return ray
+
+
+class RayBackend:
+    """One Ray task per trial on the cluster at ``address``; without an address (and with
+    no Ray already initialised in this process) a local Ray instance with ``workers`` CPUs
+    is started for the run and shut down after it. Ray schedules the tasks (one CPU each).
+
+    Used as a context manager (``with backend: backend.run(jobs, sink)``), it connects
+    once on entry (:class:`BackendError` if it cannot) and disconnects on exit; ``run``
+    alone connects for its own duration. Ray already initialised in this process (the
+    caller's ``ray.init``) is used as it is and left running."""
+
+    name = "ray"
+
+    def __init__(self, workers: int = 1, address: str | None = None, retries: int = RAY_TASK_RETRIES) -> None:
+        self.ray = require_ray()
+        self.workers, self.address, self.retries = int(workers), address, int(retries)
+        self._entered = self._started = False
+
+    def _connect(self) -> bool:
+        """Initialise Ray unless it is; True if this call started it (and must shut it down)."""
+        ray = self.ray
+        if ray.is_initialized():
+            return False
+        try:
+            if self.address:
+                ray.init(address=self.address, log_to_driver=True)
+            else:  # "local": start a fresh instance even if RAY_ADDRESS points elsewhere
+                ray.init(address="local", num_cpus=self.workers, include_dashboard=False,
+                         object_store_memory=_RAY_LOCAL_OBJECT_STORE)
+        except Exception as exc:
+            where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
+            raise BackendError(f"cannot start or reach {where}: {type(exc).__name__}: {exc}") from exc
+        return True
+
+    def __enter__(self) -> "RayBackend":
+        self._started = self._connect()
+        self._entered = True
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._entered = False
+        if self._started:
+            self._started = False
+            self.ray.shutdown()
+
+    def _trial_error(self, exc: BaseException) -> bool:
+        """True if ``exc`` (from ``ray.get``) is this trial's failure (record it), False if
+        it is the cluster's (stop the run)."""
+        E = self.ray.exceptions
+        if isinstance(exc, E.RayTaskError):  # the task raised outside run_trial (e.g. unpickling the job)
+            return True
+        return isinstance(exc, (E.WorkerCrashedError, E.NodeDiedError, E.OutOfMemoryError))
+
+    def run(self, jobs: Sequence[Job], sink: Sink) -> None:
+        """Submit every job as a task and pass each record to ``sink`` as it finishes. A
+        trial whose worker died after its retry is recorded as failed. On any exception
+        (Ctrl-C included) the pending tasks are cancelled (their workers killed)."""
+        ray = self.ray
+        jobs = list(jobs)
+        if not jobs:
+            return
+        started = False if self._entered else self._connect()
+        try:
+            task = ray.remote(_ray_trial).options(num_cpus=1, max_retries=self.retries, retry_exceptions=False)
+            pending = {task.remote(job): job for job in jobs}
+            try:
+                while pending:
+                    ready, _ = ray.wait(list(pending), num_returns=1)
+                    if len(pending) > 1:  # take every other finished one too
+                        more, _ = ray.wait([r for r in pending if r not in ready], num_returns=len(pending) - 1,
+                                           timeout=0)
+                        ready = list(ready) + list(more)
+                    for ref in ready:
+                        job = pending.pop(ref)
+                        sink(self._record(ref, job))
+            except BaseException:
+                for ref in pending:
+                    try:
+                        ray.cancel(ref, force=True)
+                    except Exception:  # the cluster may be gone already
+                        pass
+                raise
+        finally:
+            if started:
+                ray.shutdown()
+
+    def _record(self, ref: Any, job: Job) -> dict[str, Any]:
+        try:
+            return self.ray.get(ref)
+        except self.ray.exceptions.RayError as exc:
+            if isinstance(exc, (KeyboardInterrupt, self.ray.exceptions.TaskCancelledError)):
+                # Ctrl-C reached the worker (Ray reports it as a cancelled task), or the task was
+                # cancelled: the run stops as interrupted; the trial stays unrecorded for --resume.
+                raise KeyboardInterrupt(f"trial cancelled: {type(exc).__name__}") from exc
+            if not self._trial_error(exc):
+                raise BackendError(f"the Ray cluster failed: {type(exc).__name__}: {exc}") from exc
+            _, scenario, controller, seed, grasp_source, _ = job
+            if isinstance(exc, self.ray.exceptions.RayTaskError):
+                cause = getattr(exc, "cause", None) or exc
+                error = f"{type(cause).__name__}: {cause}"
+            else:
+                lines = str(exc).strip().splitlines()
+                error = (f"{type(exc).__name__}: the worker died running this trial ({1 + self.retries} tries)"
+                         + (f": {lines[0]}" if lines else ""))
+            return failed_record(scenario, controller, seed, grasp_source, error=error, tb=str(exc)[-4000:])
+
+
+def make_backend(name: str, workers: int = 1, address: str | None = None) -> LocalBackend | RayBackend:
+    """The backend called ``name`` (one of :data:`BACKENDS`). ``address`` (a Ray cluster)
+    goes with ``ray`` only. Raises :class:`BackendUnavailable` (an ``ImportError``) for
+    ``ray`` without Ray installed."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {list(BACKENDS)}, got {name!r}")
+    if name == "local":
+        if address:
+            raise ValueError("an address is for the ray backend (--backend ray)")
+        return LocalBackend(workers)
+    return RayBackend(workers, address)
