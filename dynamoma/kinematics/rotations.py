@@ -44,8 +44,10 @@ __all__ = [
 FLIP_Z = np.diag([-1.0, -1.0, 1.0])
 
 
-def _as_float(x: np.ndarray, name: str, trailing: tuple[int, ...]) -> np.ndarray:
+def _as_float(x: np.ndarray, name: str, trailing: tuple[int, ...], check: bool = True) -> np.ndarray:
     a = np.asarray(x, dtype=float)
+    if not check:  # hot paths on arrays the caller made itself: the checks cost more than the arithmetic
+        return a
     if a.shape[a.ndim - len(trailing):] != trailing:
         raise ValueError(f"{name} must have trailing shape {trailing}, got {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -64,9 +66,9 @@ def rot_z(theta: float | np.ndarray) -> np.ndarray:
     return out
 
 
-def skew(w: np.ndarray) -> np.ndarray:
+def skew(w: np.ndarray, check: bool = True) -> np.ndarray:
     """Skew-symmetric matrix ``[w]_x`` so that ``skew(w) @ v == cross(w, v)``."""
-    w = _as_float(w, "w", (3,))
+    w = _as_float(w, "w", (3,), check)
     out = np.zeros(w.shape[:-1] + (3, 3))
     out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
     out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
@@ -74,11 +76,12 @@ def skew(w: np.ndarray) -> np.ndarray:
     return out
 
 
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (axis * angle, radians), Rodrigues."""
-    w = _as_float(w, "w", (3,))
+def so3_exp(w: np.ndarray, check: bool = True) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (axis * angle, radians), Rodrigues.
+    ``check=False`` skips the input checks (here and in the functions below that take it)."""
+    w = _as_float(w, "w", (3,), check)
     theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = skew(w)
+    K = skew(w, check)
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
@@ -108,27 +111,27 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return out.reshape(R.shape[:-2] + (3,))
 
 
-def matrix_to_r6(R: np.ndarray) -> np.ndarray:
+def matrix_to_r6(R: np.ndarray, check: bool = True) -> np.ndarray:
     """6-D rotation ``[r11 r21 r31 r12 r22 r32]`` (first two columns) of ``R`` (..., 3, 3)."""
-    R = _as_float(R, "R", (3, 3))
+    R = _as_float(R, "R", (3, 3), check)
     return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
 
 
-def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> np.ndarray:
     """Rotation matrix from a 6-D rotation by Gram-Schmidt (Zhou et al. 2019).
 
     Raises ``ValueError`` if the two 3-vectors are (nearly) zero or parallel, which has no
     rotation.
     """
-    r6 = _as_float(r6, "r6", (6,))
+    r6 = _as_float(r6, "r6", (6,), check)
     a, b = r6[..., :3], r6[..., 3:]
     na = np.linalg.norm(a, axis=-1, keepdims=True)
-    if np.any(na < eps):
+    if check and np.any(na < eps):
         raise ValueError("6-D rotation has a zero first column")
     x = a / na
     b = b - np.sum(x * b, axis=-1, keepdims=True) * x
     nb = np.linalg.norm(b, axis=-1, keepdims=True)
-    if np.any(nb < eps):
+    if check and np.any(nb < eps):
         raise ValueError("6-D rotation columns are parallel")
     y = b / nb
     # x cross y, written out: np.cross costs more than the rest of this function on small batches
@@ -239,10 +242,10 @@ def align_grasp_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     return np.where(flip[..., None, None], R @ FLIP_Z, R)
 
 
-def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+def make_transform(R: np.ndarray, p: np.ndarray, check: bool = True) -> np.ndarray:
     """4x4 homogeneous transform (or batch) from rotation ``R`` and translation ``p`` (m)."""
-    R = _as_float(R, "R", (3, 3))
-    p = _as_float(p, "p", (3,))
+    R = _as_float(R, "R", (3, 3), check)
+    p = _as_float(p, "p", (3,), check)
     shape = np.broadcast_shapes(R.shape[:-2], p.shape[:-1])
     T = np.zeros(shape + (4, 4))
     T[..., :3, :3] = R
@@ -251,23 +254,23 @@ def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T
 
 
-def invert_transform(T: np.ndarray) -> np.ndarray:
+def invert_transform(T: np.ndarray, check: bool = True) -> np.ndarray:
     """Inverse of a rigid 4x4 transform (or batch)."""
-    T = _as_float(T, "T", (4, 4))
+    T = _as_float(T, "T", (4, 4), check)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    return make_transform(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
+    return make_transform(Rt, -(Rt @ T[..., :3, 3:4])[..., 0], check)
 
 
-def pose9_to_matrix(g: np.ndarray) -> np.ndarray:
+def pose9_to_matrix(g: np.ndarray, check: bool = True) -> np.ndarray:
     """4x4 transform from a 9-D grasp pose ``[x, y, z, r6]`` (batch allowed)."""
-    g = _as_float(g, "9-D pose", (9,))
-    return make_transform(r6_to_matrix(g[..., 3:]), g[..., :3])
+    g = _as_float(g, "9-D pose", (9,), check)
+    return make_transform(r6_to_matrix(g[..., 3:], check=check), g[..., :3], check)
 
 
-def matrix_to_pose9(T: np.ndarray) -> np.ndarray:
+def matrix_to_pose9(T: np.ndarray, check: bool = True) -> np.ndarray:
     """9-D grasp pose ``[x, y, z, r6]`` of a 4x4 transform (batch allowed)."""
-    T = _as_float(T, "T", (4, 4))
-    return np.concatenate([T[..., :3, 3], matrix_to_r6(T[..., :3, :3])], axis=-1)
+    T = _as_float(T, "T", (4, 4), check)
+    return np.concatenate([T[..., :3, 3], matrix_to_r6(T[..., :3, :3], check)], axis=-1)
 
 
 def grasp_distance(Ta: np.ndarray, Tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.ndimage import binary_erosion
 
 from dynamoma.kinematics.robot import RobotModel
+from dynamoma.kinematics.rotations import invert_transform, make_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
 from dynamoma.perception.detector import GraspDetector
 from dynamoma.perception.fusion import FusionConfig, GraspFusion
 from dynamoma.perception.grasps import GraspSet
@@ -100,8 +101,8 @@ class Sensing:
             grasps, visible = self._annotation_candidates(world, T_cam, frame_ok, detect)
         if visible:
             T_true = world.object_pose()
-            R = _so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3)) @ T_true[:3, :3]
-            T_obj = _transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3))
+            R = so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3), check=False) @ T_true[:3, :3]
+            T_obj = make_transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3), check=False)
             self._last_pose, self._last_seen = T_obj, world.time
         if detect or self._latest is None:
             t0 = time.perf_counter()
@@ -154,16 +155,16 @@ class Sensing:
         g_cur, features = fused.g_cur_pose9, fused.features
         if T_then is None:
             return grasps, fused, g_cur, features
-        M = self._last_pose @ _inverse(T_then)
+        M = self._last_pose @ invert_transform(T_then, check=False)
         if len(grasps):
             grasps = GraspSet(M @ grasps.transforms, grasps.scores, grasps.widths)
         if fused.valid:
-            g_cur = _pose9(M @ _pose9_matrix(g_cur))
+            g_cur = matrix_to_pose9(M @ pose9_to_matrix(g_cur, check=False), check=False)
         features = features.copy()
         rows = fused.mask.astype(bool)
         if rows.any():
-            T = _pose9_matrix(features[rows, :9])
-            features[rows, :9] = _pose9(M @ T)
+            T = pose9_to_matrix(features[rows, :9], check=False)
+            features[rows, :9] = matrix_to_pose9(M @ T, check=False)
         return grasps, fused, g_cur, features
 
     # ------------------------------------------------------------------ sources
@@ -217,7 +218,7 @@ class Sensing:
             self._view = (cam.far, cam.near, np.tan(np.radians(cam.fovx_deg) / 2.0),
                           np.tan(np.radians(cam.fovy_deg) / 2.0))
         far, near, half_x, half_y = self._view
-        Tc = _inverse(T_cam)
+        Tc = invert_transform(T_cam, check=False)
         p = points @ Tc[:3, :3].T + Tc[:3, 3]
         if np.linalg.norm(p.mean(axis=0)) > far:
             return False
@@ -231,55 +232,6 @@ class Sensing:
         if self._ranker is None or self._ranker.grasps is not ann:
             self._ranker = _AnnotationRanker(ann)
         return self._ranker
-
-
-# Hot-path copies of helpers of dynamoma.kinematics.rotations (same operations in the same
-# order, so the same numbers to the last bit) without their input checks, for arrays this
-# module made itself: the checks cost more than the arithmetic on one pose.
-def _transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """``rotations.make_transform``: 4x4 transforms (..., 4, 4) from ``R`` and ``p`` (m)."""
-    T = np.zeros(np.broadcast_shapes(R.shape[:-2], p.shape[:-1]) + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = p
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def _inverse(T: np.ndarray) -> np.ndarray:
-    """``rotations.invert_transform`` of one rigid 4x4 transform."""
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    return _transform(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
-
-
-def _so3_exp(w: np.ndarray) -> np.ndarray:
-    """``rotations.so3_exp`` of one rotation vector ``w`` (3,) (axis * angle, rad)."""
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = np.zeros((3, 3))
-    K[0, 1], K[0, 2] = -w[2], w[1]
-    K[1, 0], K[1, 2] = w[2], -w[0]
-    K[2, 0], K[2, 1] = -w[1], w[0]
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _pose9_matrix(g: np.ndarray) -> np.ndarray:
-    """``rotations.pose9_to_matrix``: 4x4 transforms of 9-D poses ``[x, y, z, r6]`` (..., 9),
-    the rotation by Gram-Schmidt of the 6-D part."""
-    a, b = g[..., 3:6], g[..., 6:9]
-    x = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    z = np.stack([x[..., 1] * y[..., 2] - x[..., 2] * y[..., 1], x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2],
-                  x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0]], axis=-1)
-    return _transform(np.stack([x, y, z], axis=-1), g[..., :3])
-
-
-def _pose9(T: np.ndarray) -> np.ndarray:
-    """``rotations.matrix_to_pose9``: 9-D poses ``[x, y, z, r6]`` of transforms (..., 4, 4)."""
-    return np.concatenate([T[..., :3, 3], T[..., :3, 0], T[..., :3, 1]], axis=-1)
 
 
 def _reference_ranks(A: np.ndarray, scores: np.ndarray, T_obj: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
