@@ -130,17 +130,24 @@ class Task:
         is ``sum ||A u - b||^2`` halved). Returns ``(error, mu)``. Same terms as
         :meth:`compute_qp_objective`, without intermediate copies."""
         e, J = self.error_and_jacobian(state)
-        r = self.target_rate(e, dt, self.feedforward(state))
+        return e, self._add_terms(H, g, e, J, self.feedforward(state), dt, weight_scale)
+
+    def _add_terms(self, H: np.ndarray, g: np.ndarray, e: np.ndarray, J: np.ndarray, ff: np.ndarray | None,
+                   dt: float, weight_scale: float) -> float:
+        """``H += A^T A``, ``g -= A^T b`` for error ``e``, Jacobian ``J`` and feed-forward
+        ``ff``; returns the Levenberg-Marquardt damping ``mu``."""
+        r = self.target_rate(e, dt, ff)
         w = self.effective_weight(e)
         if weight_scale != 1.0:
             w = w * weight_scale
+        self.last_weight = w
         A = w[:, None] * J
         H += A.T @ A
         g -= A.T @ (w * r)
         if self.lm_damping:
             we = w * e
-            return e, self.lm_damping * float(we @ we)
-        return e, 0.0
+            return self.lm_damping * float(we @ we)
+        return 0.0
 
     def error_summary(self, error: np.ndarray) -> dict[str, float]:
         """Scalar diagnostics of an error (for ``StepInfo.errors``)."""
@@ -309,18 +316,7 @@ class TcpPoseTask(Task):
             ff[:3] = tw[:3]
             ff[3:] = Jl @ tw[3:]
         self.last_jacobian, self.last_feedforward = J, ff
-        r = self.target_rate(e, dt, ff)
-        w = self.effective_weight(e)
-        if weight_scale != 1.0:
-            w = w * weight_scale
-        self.last_weight = w
-        A = w[:, None] * J
-        H += A.T @ A
-        g -= A.T @ (w * r)
-        if self.lm_damping:
-            we = w * e
-            return e, self.lm_damping * float(we @ we)
-        return e, 0.0
+        return e, self._add_terms(H, g, e, J, ff, dt, weight_scale)
 
     def feedforward(self, state) -> np.ndarray | None:
         if self.target_twist is None:
