@@ -6,7 +6,10 @@ Per control step, each term logged on its own (``RewardTerms``):
   anticipation.future_reward`), while the agent approaches or closes and a target exists;
   ``g*`` from the true future (``target="true"``, the teacher) or from the base agent's own
   prediction (``target="predicted"``, the fine-tune, as in the paper);
-* ``hold``: ``w_hold`` once, when the object is held (HoldSR);
+* ``hold``: once, when the object is held (HoldSR): ``w_hold`` plus ``w_fut`` for every
+  step left in the episode (the most ``fut`` could still have paid), so that holding the
+  object early never earns less than hovering near the grasp to keep collecting ``fut``
+  (without it, a teacher learned to put off the close);
 * ``time``: ``-w_time`` every step;
 * ``action_rate``: ``-w_action_rate * |a_t - a_{t-1}|^2`` (actions in [-1, 1]);
 * ``failure``: ``-w_failure`` once when the episode ends dropped (the object knocked or
@@ -61,10 +64,11 @@ class RewardTerms:
 
 def step_reward(cfg: RewardConfig, T_tcp: np.ndarray, g_star: np.ndarray | None, active: bool,
                 action: np.ndarray, prev_action: np.ndarray | None, outcome: str | None,
-                empty_close: bool) -> RewardTerms:
+                empty_close: bool, steps_left: int = 0) -> RewardTerms:
     """The reward terms of one step: ``g_star`` the target of ``r_fut`` (``None``: no term),
     ``active`` whether the agent approaches or closes, ``outcome`` the episode's outcome
-    if it ended this step, ``empty_close`` whether the fingers just closed on nothing."""
+    if it ended this step, ``empty_close`` whether the fingers just closed on nothing,
+    ``steps_left`` the steps the episode still had (for the hold bonus)."""
     r = RewardTerms(time=-cfg.w_time)
     if active and g_star is not None:
         r.fut = cfg.w_fut * future_reward(T_tcp, g_star, cfg.anticipation)
@@ -72,7 +76,7 @@ def step_reward(cfg: RewardConfig, T_tcp: np.ndarray, g_star: np.ndarray | None,
         d = np.asarray(action, float) - np.asarray(prev_action, float)
         r.action_rate = -cfg.w_action_rate * float(d @ d)
     if outcome == "held":
-        r.hold = cfg.w_hold
+        r.hold = cfg.w_hold + cfg.w_fut * max(int(steps_left), 0)
     if outcome == "dropped":
         r.failure -= cfg.w_failure
     if empty_close:

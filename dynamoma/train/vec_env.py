@@ -174,7 +174,9 @@ class EnvSlots:
                 g_star = b.last_g_star
             empty = b.last_mode == "reopen" and prev_mode in ("closing", "lift")
             outcome = info["result"].outcome if "result" in info else None
-            r = step_reward(self.reward_cfg, obs["tcp_pose"], g_star, active, a, slot["prev_action"], outcome, empty)
+            left = env.scenario.episode_steps - env.steps
+            r = step_reward(self.reward_cfg, obs["tcp_pose"], g_star, active, a, slot["prev_action"], outcome, empty,
+                            left)
             slot["prev_action"] = a
             rewards[k] = r.total
             for name in ("fut", "hold", "time", "action_rate", "failure"):

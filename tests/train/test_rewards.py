@@ -23,8 +23,11 @@ def test_task_terms():
     cfg = RewardConfig()
     T = np.eye(4)
     a, b = np.zeros(9), np.r_[np.ones(3), np.zeros(6)]
-    held = step_reward(cfg, T, None, False, a, b, "held", False)
-    assert held.hold == cfg.w_hold and held.time == -cfg.w_time
+    held = step_reward(cfg, T, None, False, a, b, "held", False, steps_left=100)
+    assert held.hold == pytest.approx(cfg.w_hold + 100 * cfg.w_fut) and held.time == -cfg.w_time
+    # holding now is never worth less than hovering on the target for the rest of the episode
+    hover = sum(step_reward(cfg, T, np.r_[0, 0, 0, 1, 0, 0, 0, 1, 0], True, a, a, None, False).total for _ in range(100))
+    assert held.total > hover
     assert held.action_rate == pytest.approx(-cfg.w_action_rate * 3.0)
     dropped = step_reward(cfg, T, None, False, a, None, "dropped", True)
     assert dropped.failure == pytest.approx(-cfg.w_failure - cfg.w_empty_close) and dropped.hold == 0.0
