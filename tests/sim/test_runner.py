@@ -190,9 +190,16 @@ def test_pool_matches_serial_and_ctrl_c_terminates_workers(tmp_path):
     assert pooled["results"] == serial["results"]
     out = tmp_path / "i.jsonl"
     t0 = time.perf_counter()
-    with pytest.raises(BenchmarkInterrupted):
-        run_benchmark(["frontal"], ["reactive"], 8, workers=2, out=out, episode_fn=SigintOnSeed3(),
-                      progress=False)
+    # As an interactive shell gives it: an earlier test in the suite leaves SIGINT ignored
+    # (SIG_IGN) in this process, which a run started in the background also inherits.
+    handler = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(BenchmarkInterrupted):
+            run_benchmark(["frontal"], ["reactive"], 8, workers=2, out=out, episode_fn=SigintOnSeed3(),
+                          progress=False)
+    finally:
+        signal.signal(signal.SIGINT, handler)
     assert time.perf_counter() - t0 < 15  # the hanging worker was terminated, not awaited
     assert not multiprocessing.active_children()
     assert 3 not in {r["seed"] for r in load_records(out)}
