@@ -194,7 +194,6 @@ class Sensing:
         if not frame_ok:
             return GraspSet.empty(), False
         t0 = time.perf_counter()
-        cam = self.robot.camera
         visible = self._in_view(T_cam, world.object_points(50))
         ann = self._annotations(self.object_name)
         if not visible or not detect or len(ann) == 0:
