@@ -15,6 +15,8 @@ All functions accept a single item or a batch (leading dimensions) and are pure 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -176,32 +178,35 @@ def quat_to_matrix(q: np.ndarray, order: str = "wxyz") -> np.ndarray:
     )
 
 
+def quat_wxyz_of(a: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of one 3x3 rotation matrix ``a``, without input
+    checks (the hot-path form of :func:`matrix_to_quat`; Shepperd's method: the numerically
+    largest pivot)."""
+    t = (a[0, 0] + a[1, 1]) + a[2, 2]
+    if t > 0:
+        s = 2.0 * math.sqrt(t + 1.0)
+        q = [0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s]
+    elif a[0, 0] > a[1, 1] and a[0, 0] > a[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2])
+        q = [(a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s]
+    elif a[1, 1] > a[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2])
+        q = [(a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1])
+        q = [(a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q)
+    q /= math.sqrt(q.dot(q))
+    return q if q[0] >= 0 else -q
+
+
 def matrix_to_quat(R: np.ndarray, order: str = "wxyz") -> np.ndarray:
     """Unit quaternion (w >= 0) of a rotation matrix, in ``order`` ``"wxyz"`` or ``"xyzw"``."""
     if order not in ("wxyz", "xyzw"):
         raise ValueError(f"unknown quaternion order {order!r}; use 'wxyz' or 'xyzw'")
     R = _as_float(R, "R", (3, 3))
     m = R.reshape(-1, 3, 3)
-    out = np.empty((m.shape[0], 4))
-    tr = np.trace(m, axis1=1, axis2=2)
-    for i in range(m.shape[0]):  # Shepperd's method: pick the numerically largest pivot.
-        a, t = m[i], tr[i]
-        if t > 0:
-            s = 2.0 * np.sqrt(t + 1.0)
-            q = [0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s]
-        elif a[0, 0] > a[1, 1] and a[0, 0] > a[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2])
-            q = [(a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s]
-        elif a[1, 1] > a[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2])
-            q = [(a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s]
-        else:
-            s = 2.0 * np.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1])
-            q = [(a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s]
-        q = np.asarray(q)
-        q /= np.linalg.norm(q)
-        out[i] = q if q[0] >= 0 else -q
-    out = out.reshape(R.shape[:-2] + (4,))
+    out = np.stack([quat_wxyz_of(a) for a in m]).reshape(R.shape[:-2] + (4,))
     return quat_wxyz_to_xyzw(out) if order == "xyzw" else out
 
 

@@ -35,7 +35,7 @@ import mujoco
 import numpy as np
 
 from dynamoma.kinematics.robot import RobotModel
-from dynamoma.kinematics.rotations import matrix_to_quat, so3_log
+from dynamoma.kinematics.rotations import matrix_to_quat, quat_wxyz_of, so3_log
 from dynamoma.perception.pointcloud import PinholeIntrinsics
 from dynamoma.sim.depth import RayCastCamera, housing_body
 from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, set_configuration
@@ -60,27 +60,6 @@ def _as_slice(indices) -> slice | list[int]:
         return slice(idx[0], idx[0] + len(idx))
     return idx
 
-
-def _quat_wxyz(a: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), w >= 0, of one rotation matrix: the arithmetic of
-    :func:`dynamoma.kinematics.rotations.matrix_to_quat` (Shepperd's method) without its
-    batch handling and input checks."""
-    t = (a[0, 0] + a[1, 1]) + a[2, 2]
-    if t > 0:
-        s = 2.0 * math.sqrt(t + 1.0)
-        q = [0.25 * s, (a[2, 1] - a[1, 2]) / s, (a[0, 2] - a[2, 0]) / s, (a[1, 0] - a[0, 1]) / s]
-    elif a[0, 0] > a[1, 1] and a[0, 0] > a[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + a[0, 0] - a[1, 1] - a[2, 2])
-        q = [(a[2, 1] - a[1, 2]) / s, 0.25 * s, (a[0, 1] + a[1, 0]) / s, (a[0, 2] + a[2, 0]) / s]
-    elif a[1, 1] > a[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + a[1, 1] - a[0, 0] - a[2, 2])
-        q = [(a[0, 2] - a[2, 0]) / s, (a[0, 1] + a[1, 0]) / s, 0.25 * s, (a[1, 2] + a[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + a[2, 2] - a[0, 0] - a[1, 1])
-        q = [(a[1, 0] - a[0, 1]) / s, (a[0, 2] + a[2, 0]) / s, (a[1, 2] + a[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    q /= math.sqrt(q.dot(q))
-    return q if q[0] >= 0 else -q
 
 @dataclass(frozen=True)
 class HandConfig:
@@ -474,7 +453,7 @@ class World:
         to the motion over one control step)."""
         T_end = self._mesh_pose(self.time + n * self.physics_dt)
         p0, p1 = self.data.mocap_pos[self._hand_mocap].copy(), T_end[:3, 3]
-        q0, q1 = self.data.mocap_quat[self._hand_mocap].copy(), _quat_wxyz(T_end[:3, :3])
+        q0, q1 = self.data.mocap_quat[self._hand_mocap].copy(), quat_wxyz_of(T_end[:3, :3])
         if q0 @ q1 < 0:
             q1 = -q1
         f = (np.arange(1, n + 1) / n)[:, None]

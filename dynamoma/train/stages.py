@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from dynamoma.control.anticipation import AnticipationConfig
-from dynamoma.policy.config import ActionConfig, NetworkConfig, ObservationConfig, PolicyConfig
+from dynamoma.policy.config import PolicyConfig
 from dynamoma.train.rewards import RewardConfig
 from dynamoma.train.vec_env import TrainEnvConfig
 
@@ -107,11 +107,10 @@ def stage_config_from_dict(d: dict, where: str = "config") -> StageConfig:
     if "env" in d:
         d["env"] = _build(TrainEnvConfig, d["env"], f"{where} [env]")
     if "policy" in d:
-        p = d["policy"]
-        for k, cls in (("observation", ObservationConfig), ("action", ActionConfig), ("network", NetworkConfig)):
-            if k in p:
-                p[k] = _build(cls, p[k], f"{where} [policy.{k}]")
-        d["policy"] = _build(PolicyConfig, p, f"{where} [policy]")
+        try:
+            d["policy"] = PolicyConfig.from_dict(d["policy"])
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where} [policy]: {e}") from None
     if "reward" in d:
         r = d["reward"]
         if "anticipation" in r:

@@ -8,14 +8,15 @@ import pytest
 import trimesh
 
 from dynamoma.kinematics import RobotModel
-from dynamoma.kinematics.rotations import make_transform, matrix_to_quat, so3_exp
+from dynamoma.kinematics.rotations import make_transform, matrix_to_quat, quat_to_matrix, so3_exp
 from dynamoma.perception.fusion import GraspFusion, _polar
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.sim.motion import sample_motion
 from dynamoma.sim.robot_spec import get_configuration
 from dynamoma.sim.scenarios import preset
 from dynamoma.sim.sensing import MAX_CANDIDATES, _AnnotationRanker, _rank_annotations
-from dynamoma.sim.world import World, _quat_wxyz
+from dynamoma.kinematics.rotations import quat_wxyz_of
+from dynamoma.sim.world import World
 
 
 def _random_grasps(rng, n, score_levels=20):
@@ -120,11 +121,13 @@ def test_world_sub_steps_follow_the_reference_arithmetic(world):
         world.step(u, 0.085, 0.02)
         assert np.array_equal(world.q(), get_configuration(robot, world.model, world.data))
     rng = np.random.default_rng(4)
-    for w in rng.normal(size=(2000, 3)) * 2.0:
-        R = so3_exp(w)
-        assert np.array_equal(_quat_wxyz(R), matrix_to_quat(R, "wxyz"))
-    for R in (np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])):
-        assert np.array_equal(_quat_wxyz(R), matrix_to_quat(R, "wxyz"))
+    # Every pivot branch: the quaternion gives back the matrix, w >= 0.
+    for R in [so3_exp(w) for w in rng.normal(size=(2000, 3)) * 2.0] + [
+            np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]:
+        q = quat_wxyz_of(R)
+        assert q[0] >= 0 and abs(q @ q - 1.0) < 1e-12
+        assert np.abs(quat_to_matrix(q, "wxyz") - R).max() < 1e-12
+        assert np.array_equal(q, matrix_to_quat(R, "wxyz"))
 
 
 def test_world_object_points_are_the_mesh_vertices_moved(world):
