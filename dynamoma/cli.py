@@ -123,7 +123,25 @@ def _render(args: argparse.Namespace) -> int:
 def _bench_qp(args: argparse.Namespace) -> int:
     from dynamoma.control.bench import main as bench_main
 
-    return bench_main(steps=args.steps, json_path=args.json, seed=args.seed)
+    peers = None
+    if args.peers:
+        # pink and mink are optional (the `peers` extra); mink needs MuJoCo, so their
+        # adapters live in dynamoma.sim and are composed here.
+        from dynamoma.sim.qp_peers import make_peers, peers_available
+
+        missing = peers_available()
+        if missing:
+            print(f"dynamoma bench-qp: {missing}", file=sys.stderr)
+            return 2
+        from dynamoma.kinematics import RobotModel
+
+        def peers():
+            return make_peers(RobotModel.shipped)
+
+    if args.repeats < 1:
+        print("dynamoma bench-qp: --repeats must be at least 1", file=sys.stderr)
+        return 2
+    return bench_main(steps=args.steps, json_path=args.json, seed=args.seed, repeats=args.repeats, peers=peers)
 
 
 def _bench_env(args: argparse.Namespace) -> int:
@@ -207,6 +225,47 @@ def _benchmark(args: argparse.Namespace) -> int:
     for ctrl, err in payload["failed_controllers"].items():
         print(f"dynamoma benchmark: error: every trial of {ctrl!r} crashed, e.g. {err}", file=sys.stderr)
     return 1 if payload["failed_controllers"] else 0
+
+
+def _soak(args: argparse.Namespace) -> int:
+    from dynamoma.sim.soak import SoakConfig, run_soak
+
+    def names(text: str, flag: str) -> tuple[str, ...]:
+        items = tuple(x.strip() for x in text.split(","))
+        if not items or any(not x for x in items):
+            raise ValueError(f"{flag}: give comma-separated names, got {text!r}")
+        return items
+
+    cfg = SoakConfig(
+        episodes=args.episodes, workers=args.workers, seed=args.seed, grasp_source=args.grasp_source,
+        episode_steps=args.episode_steps, every=args.every, warmup=args.warmup, bound_mb=args.bound_mb,
+        cache_dir=args.cache, **({"settings": names(args.setting, "--setting")} if args.setting else {}),
+        **({"controllers": names(args.controller, "--controller")} if args.controller else {}),
+    )
+    from dynamoma.agents import AGENTS
+    from dynamoma.sim.scenarios import preset
+
+    unknown = [c for c in cfg.controllers if c not in AGENTS]
+    if unknown:
+        raise ValueError(f"--controller: unknown {unknown}; known: {sorted(AGENTS)}")
+    for s in cfg.settings:
+        preset(s)  # an unknown setting fails here, before any worker starts
+    figure = None if args.no_figure else (args.figure or str(Path(args.out).with_suffix(".png")))
+    try:
+        summary = run_soak(cfg, args.out, json_path=args.json, figure=figure)
+    except KeyboardInterrupt:
+        print("dynamoma soak: interrupted; the played episodes are kept", file=sys.stderr)
+        return 130
+    print(f"soak: {summary['episodes']} episodes in {summary['wall_s']:.0f} s, {summary['crashed']} crashed, "
+          f"{summary['holds']} held")
+    for k, w in summary["workers"].items():
+        print(f"  worker {k}: RSS {w['rss_first']:.0f} MB after episode 1, {w['rss_at_warmup']:.0f} MB after "
+              f"{cfg.warmup}, {w['rss_end']:.0f} MB after {w['episodes']} (peak {w['rss_peak']:.0f}); growth after "
+              f"warm-up {w['growth_mb']:+.1f} MB, slope {w['slope_mb_per_100']:+.2f} MB / 100 episodes")
+    verdict = "within" if summary["ok"] else "NOT within"
+    print(f"{verdict} the bound: no crash and growth <= {cfg.bound_mb:.0f} MB after warm-up "
+          f"(records {args.out}{', figure ' + figure if figure else ''})")
+    return 0 if summary["ok"] else 1
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -361,9 +420,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--height", type=int, default=720)
     s.set_defaults(func=_render)
 
-    s = sub.add_parser("bench-qp", help="time the whole-body QP against placo on a tracking task")
+    s = sub.add_parser(
+        "bench-qp", help="time the whole-body QP against placo (and pink, mink) on a tracking task",
+        description="Step our whole-body QP, placo and (--peers) pink and mink on the same moving tcp target, "
+        "interleaved step by step in rotating order in one process; print median step times, ratios within each "
+        "repeat, tracking errors and the largest lateral base speed.",
+    )
     s.add_argument("--steps", type=int, default=2000)
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--repeats", type=int, default=3, help="runs with fresh controllers (ratios within each run)")
+    s.add_argument("--peers", action="store_true",
+                   help="add pink and mink (optional extra: pip install -e '.[peers]')")
     s.add_argument("--json", help="also write the figures to this JSON file")
     s.set_defaults(func=_bench_qp)
 
@@ -434,6 +501,33 @@ def build_parser() -> argparse.ArgumentParser:
                      "out/report/<first RESULTS stem>_report.png)")
     fig.add_argument("--no-figure", action="store_true", help="write no figure")
     s.set_defaults(func=_report)
+
+    s = sub.add_parser(
+        "soak", help="many consecutive episodes per worker process: crashes and the resident-memory curve",
+        description="Play --episodes consecutive DOMM episodes (setting x controller pairs in turn, seeds from "
+        "--seed, outside the benchmark's 0..199) in --workers long-lived processes, through the benchmark's "
+        "trial path, after building every environment and world up front. Each episode's record (JSONL) holds "
+        "the worker's RSS; every --every episodes it is logged. Exit 0 when no episode crashed and no worker's "
+        "RSS grew more than --bound-mb after --warmup episodes, else 1.",
+    )
+    s.add_argument("--episodes", type=int, default=1000)
+    s.add_argument("--workers", type=int, default=1, help="worker processes (each plays a contiguous share)")
+    s.add_argument("--setting", help="comma-separated presets (default: frontal, lateral, chasing, "
+                   "handover_easy, handover_hard)")
+    s.add_argument("--controller", help="comma-separated controllers (default: reactive, lin, kf, oracle, dynamoma)")
+    s.add_argument("--seed", type=int, default=50_000, help="seed of episode 0 (episode i uses seed + i)")
+    s.add_argument("--grasp-source", default="annotations", choices=["camera", "annotations"])
+    s.add_argument("--episode-steps", type=int, help="override every setting's episode limit (a short soak)")
+    s.add_argument("--every", type=int, default=50, help="episodes between two RSS log lines of a worker")
+    s.add_argument("--warmup", type=int, default=50, help="episodes per worker before the growth is measured")
+    s.add_argument("--bound-mb", type=float, default=50.0, help="largest RSS growth after the warm-up (MB)")
+    s.add_argument("--cache", help="grasp annotation cache folder")
+    s.add_argument("--out", default="out/soak/soak.jsonl", help="JSONL records, one per episode (replaced)")
+    s.add_argument("--json", help="summary JSON (default: --out with suffix .json)")
+    fig = s.add_mutually_exclusive_group()
+    fig.add_argument("--figure", help="memory-curve PNG (default: --out with suffix .png)")
+    fig.add_argument("--no-figure", action="store_true")
+    s.set_defaults(func=_soak)
 
     s = sub.add_parser("bench-env", help="wall time of a control step with and without the camera, by component")
     s.add_argument("--steps", type=int, default=1500, help="timed control steps per grasp source")

@@ -6,7 +6,6 @@ import tomllib
 from importlib.metadata import version
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -174,28 +173,12 @@ def _env(source):
     return DommEnv(preset("frontal").replace(objects=("004_sugar_box",)), grasp_source=source)
 
 
-class _ComparableInfo(gym.Wrapper):
-    """Drops ``info["controller"]`` (wall-clock solve times) and ``info["motion"]`` (a
-    dataclass of arrays, not comparable with ``==``), which ``check_env`` cannot compare."""
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        info.pop("motion", None)
-        return obs, info
-
-    def step(self, action):
-        obs, r, term, trunc, info = self.env.step(action)
-        info.pop("motion", None)
-        info.pop("controller", None)
-        return obs, r, term, trunc, info
-
-
 @pytest.mark.parametrize("source", ["annotations", "camera"])
 def test_check_env_passes_for_both_grasp_sources(source):
     from gymnasium.utils.env_checker import check_env
 
     env = _env(source)
-    check_env(_ComparableInfo(env), skip_render_check=True)
+    check_env(env, skip_render_check=True)  # the bare environment, info included
     env.action_space.seed(1)
     env.reset(seed=1)
     for _ in range(3):  # every sample is a valid action
@@ -206,14 +189,21 @@ def test_check_env_passes_for_both_grasp_sources(source):
     env.close()
 
 
-@pytest.mark.xfail(strict=True, raises=(AssertionError, ValueError),
-                   reason="info holds wall-clock timings (StepInfo) and the ObjectMotion dataclass: env.py's "
-                   "step/_info, outside the action and observation spaces")
-def test_check_env_on_the_bare_env():
-    from gymnasium.utils.env_checker import check_env
+def test_step_info_is_reproducible_and_the_timings_are_an_attribute():
+    """Two runs of the same seed and actions give equal step infos (no wall times in
+    them); the controller's full StepInfo, wall times included, is ``controller_info``."""
+    from gymnasium.utils.env_checker import data_equivalence
 
     env = _env("annotations")
-    try:
-        check_env(env, skip_render_check=True)
-    finally:
-        env.close()
+    infos = []
+    for _ in range(2):
+        env.action_space.seed(3)
+        env.reset(seed=3)
+        run = [env.step(env.action_space.sample())[4] for _ in range(3)]
+        infos.append(run)
+    assert all(data_equivalence(a, b, exact=True) for a, b in zip(*infos))
+    last = infos[1][-1]
+    assert set(last["controller"]) == {"status", "hold"} and isinstance(last["controller"]["status"], str)
+    assert env.controller_info.step_time > 0 and env.controller_info.status == last["controller"]["status"]
+    assert last["motion"] == env.motion  # the oracle's privileged future, comparable by value
+    env.close()

@@ -8,8 +8,10 @@ grasp:
    a least-squares constant-velocity fit over the last ``track_window`` s of sightings,
    which filters the pose noise and carries the estimate through frames in which the
    object is not seen, for at most ``memory`` s). Until the object has been seen the
-   robot sweeps its view left and right (``search_rate`` rad/s, ``search_period`` s);
-   once lost, it turns toward where it was last seen.
+   robot sweeps its view left and right of where it faces, ever wider (``search_rate``
+   rad/s, ``search_period`` s, from ``search_start`` rad wide to the full width within
+   ``search_grow`` s), the gripper pitched up by ``search_pitch`` rad so the camera sees
+   high as well as low; once lost, it turns toward where it was last seen.
 2. Until a grasp exists, approach the object: tcp target at a stand-off in front of it
    (approach axis horizontal, from the robot toward the object), camera gazing at it.
 3. Once a grasp exists (the fused ``g_cur``, kept in the object's frame and moved with
@@ -184,8 +186,8 @@ class GraspAgent:
     are given ``settle_time`` s to stop; an opening below ``empty_opening`` m means they
     closed on nothing: reopen for ``reopen_time`` s and try again. A held object is lifted
     by ``lift_height`` m; if the opening falls below ``empty_opening`` during the lift, or,
-    ``lift_check`` s into it, the object is seen more than ``lift_lost_distance`` m from
-    the tcp (its mesh origin), it was not gripped: reopen. ``lead_fade``: the lead of the
+    ``lift_check`` s into it, the object is seen more than ``lift_lost_distance`` m further
+    below the tcp than when the lift began (it stayed behind), it was not gripped: reopen. ``lead_fade``: the lead of the
     anticipation target fades out inside ``d_near`` (see the module docstring).
     """
 
@@ -203,13 +205,16 @@ class GraspAgent:
         anticipation: AnticipationConfig = AnticipationConfig(),
         close_rule: CloseRule | None = None,
         settle_time: float = 0.12,
-        empty_opening: float = 0.004,
+        empty_opening: float = 0.0015,
         reopen_time: float = 0.5,
         lift_height: float = 0.15,
         lift_check: float = 0.6,
-        lift_lost_distance: float = 0.15,
+        lift_lost_distance: float = 0.05,
         search_rate: float = 1.0,
         search_period: float = 8.0,
+        search_start: float = 0.15,
+        search_grow: float = 6.0,
+        search_pitch: float = 0.3,
         velocity_filter: float = 0.1,
         lead_fade: bool = True,
     ) -> None:
@@ -221,6 +226,7 @@ class GraspAgent:
         self.lift_height, self.search_rate = lift_height, search_rate
         self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance
         self.velocity_filter, self.search_period = velocity_filter, search_period
+        self.search_start, self.search_grow, self.search_pitch = search_start, search_grow, search_pitch
         self.lead_fade = lead_fade
         self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
@@ -238,6 +244,7 @@ class GraspAgent:
         self._phase_since = 0.0
         self._openings: deque[float] = deque(maxlen=4)
         self._lift_target: np.ndarray | None = None
+        self._lift_offset: float | None = None  # tcp height above the object origin, first seen in the lift
         self._hold_target: np.ndarray | None = None
         self.last_target: np.ndarray | None = None
         self.last_alpha = 1.0
@@ -371,6 +378,7 @@ class GraspAgent:
                 self._set_phase("lift", t)
                 self._lift_target = T_tcp.copy()
                 self._lift_target[2, 3] += self.lift_height
+                self._lift_offset = None
             return {"tcp_target": target, "tcp_twist": twist, "close": True}
         # Lift: straight up from where the grip was made, base stopped. Fingers that
         # close on nothing, or an object seen staying behind, mean no grip: reopen and
@@ -378,25 +386,40 @@ class GraspAgent:
         if self._openings[-1] < self.empty_opening:
             self._set_phase("reopen", t)
             return {"tcp_target": T_tcp, "base_command": np.zeros(2), "close": False}
-        if (T_obj is not None and bool(obs["object_visible"][0]) and t - self._phase_since >= self.lift_check
-                and np.linalg.norm(T_obj[:3, 3] - T_tcp[:3, 3]) > self.lift_lost_distance):
-            self._set_phase("reopen", t)
-            return {"tcp_target": T_tcp, "base_command": np.zeros(2), "close": False}
-        return {"tcp_target": self._lift_target, "base_command": np.zeros(2), "close": True}
+        if T_obj is not None and bool(obs["object_visible"][0]):
+            # A gripped object rises with the hand, however large it is (its origin may be
+            # far from the grasp): compare its height below the tcp with the first one
+            # seen during the lift.
+            drop = T_tcp[2, 3] - T_obj[2, 3]
+            if self._lift_offset is None:
+                self._lift_offset = drop
+            elif t - self._phase_since >= self.lift_check and drop - self._lift_offset > self.lift_lost_distance:
+                self._set_phase("reopen", t)
+                return {"tcp_target": T_tcp, "base_command": np.zeros(2), "close": False}
+        # Up from where the grip was made, in the tcp's current orientation: a wrist at its
+        # limit may tilt the held object rather than stop the lift.
+        target = self._lift_target.copy()
+        target[:3, :3] = T_tcp[:3, :3]
+        return {"tcp_target": target, "base_command": np.zeros(2), "close": True}
 
     def _search(self, obs: dict) -> dict:
         """No estimate of the object: sweep the view (it has never been seen) or turn in
         place toward where it was last seen, the arm in its pose relative to the base."""
         self._history.clear()
         self.close_rule.reset()
-        T_tcp = np.asarray(obs["tcp_pose"], float)
         last = self.tracker.last_seen
         q = np.asarray(obs["q"], float)
         if last is None:
             # Never seen: sweep the view left and right of the start heading, a cycle
-            # every search_period s (yaw amplitude search_rate * period / 2 pi).
-            phase = 2.0 * np.pi * float(obs["time"][0]) / self.search_period
-            omega = float(self.search_rate * np.cos(phase))
+            # every search_period s, the yaw amplitude growing from search_start rad to
+            # search_rate * period / 2 pi within search_grow s: look first where the
+            # robot faces, where a small object comes into view late.
+            t = float(obs["time"][0])
+            w = 2.0 * np.pi / self.search_period
+            a_max = self.search_rate / w
+            a = min(a_max, self.search_start + (a_max - self.search_start) * t / self.search_grow)
+            da = (a_max - self.search_start) / self.search_grow if a < a_max else 0.0
+            omega = float(a * w * np.cos(w * t) + da * np.sin(w * t))
         else:
             c, s = np.cos(q[2]), np.sin(q[2])
             d = last[:3, 3] - np.r_[q[:2], 0.0]
@@ -404,7 +427,15 @@ class GraspAgent:
             omega = float(np.sign(bearing) * self.search_rate) if abs(bearing) > 0.05 else 0.0
         Rz = make_transform(so3_exp([0.0, 0.0, omega * 0.02]), np.zeros(3))
         base = make_transform(so3_exp([0.0, 0.0, q[2]]), np.r_[q[:2], 0.0])
-        target = base @ Rz @ invert_transform(base) @ T_tcp
+        target = base @ Rz @ invert_transform(base) @ np.asarray(obs["tcp_pose"], float)
+        # The approach axis ahead, pitched up by search_pitch, fingers closing
+        # horizontally: the wrist camera (above the gripper, tilted toward its axis)
+        # then sees objects carried above the gripper's height as well as below it.
+        c, s = np.cos(q[2] + omega * 0.02), np.sin(q[2] + omega * 0.02)
+        cp, sp = np.cos(self.search_pitch), np.sin(self.search_pitch)
+        z = np.array([c * cp, s * cp, sp])
+        y = np.array([-s, c, 0.0])
+        target[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
         self.last_target = target
         return {"tcp_target": target, "base_command": np.array([0.0, omega]), "close": False}
 

@@ -23,6 +23,7 @@ __all__ = [
     "RegularizationConfig",
     "LimitsConfig",
     "FloorConfig",
+    "ClearanceConfig",
     "SmoothingConfig",
     "SolverConfig",
     "ControllerConfig",
@@ -281,6 +282,27 @@ class FloorConfig:
 
 
 @dataclass(frozen=True)
+class ClearanceConfig:
+    """Self-clearance rows (:class:`~dynamoma.control.clearance.SelfClearance`): the
+    spheres and capsules of ``robot.clearance`` stay ``margin`` (m) apart (0: the shapes'
+    radii already hold their parts); ``gain`` is the
+    fraction of a pair's clearance it may close in one step; pairs farther apart than
+    ``activation`` (m) are left out. Only used when the robot names some shapes
+    (the shipped robot does); ``ControllerConfig(clearance=None)`` switches the rows off.
+    """
+
+    margin: float = 0.0
+    gain: float = 0.5
+    activation: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check_nonneg(self, "margin", "activation")
+        _check_gain(self)
+        if self.gain == 0:
+            raise ValueError("ClearanceConfig.gain must be in (0, 1]")
+
+
+@dataclass(frozen=True)
 class SmoothingConfig:
     """Jerk-limited (Ruckig) filter of the tcp target: limits of the filtered target's motion.
 
@@ -338,7 +360,8 @@ class ControllerConfig:
 
     ``dt`` (s) is the control period used when :meth:`step` is not given one; ``smoothing``
     is ``None`` (off) or a :class:`SmoothingConfig`; ``floor`` is a :class:`FloorConfig`
-    (on by default) or ``None`` (no floor rows).
+    (on by default) or ``None`` (no floor rows); ``clearance`` likewise
+    (:class:`ClearanceConfig`, self-clearance rows).
     """
 
     dt: float = 0.02
@@ -351,6 +374,7 @@ class ControllerConfig:
     smoothing: SmoothingConfig | None = None
     solver: SolverConfig = field(default_factory=SolverConfig)
     floor: FloorConfig | None = field(default_factory=FloorConfig)
+    clearance: ClearanceConfig | None = field(default_factory=ClearanceConfig)
 
     def __post_init__(self) -> None:
         _check_pos(self, "dt")
@@ -411,5 +435,6 @@ _SECTIONS: dict[str, type] = {
     "smoothing": SmoothingConfig,
     "solver": SolverConfig,
     "floor": FloorConfig,
+    "clearance": ClearanceConfig,
 }
-_OPTIONAL = ("smoothing", "floor")  # sections that may be None (off)
+_OPTIONAL = ("smoothing", "floor", "clearance")  # sections that may be None (off)

@@ -29,6 +29,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from dynamoma.control.config import ControllerConfig
+from dynamoma.control.clearance import SelfClearance
 from dynamoma.control.limits import (
     AccelerationLimit,
     ArmPositionLimit,
@@ -40,18 +41,44 @@ from dynamoma.control.limits import (
 )
 from dynamoma.control.solvers import make_solver
 from dynamoma.control.state import KinematicState, PinocchioLayout
-from dynamoma.control.tasks import _EYE3, BaseCommandTask, GazeTask, PostureTask, Task, TcpPoseTask, _det3
+from dynamoma.control.tasks import BaseCommandTask, GazeTask, PostureTask, Task, TcpPoseTask
 
 __all__ = ["Targets", "Command", "StepInfo", "WholeBodyController"]
 
 _ACTIVE_TOL = 1e-7
 
 
+def _all_finite(a: np.ndarray) -> bool:
+    """No NaN or inf in the float vector ``a``. A sum of squares is NaN or inf whenever an
+    entry is (no cancellation); only when it overflows are the entries looked at one by one."""
+    return math.isfinite(a @ a) or bool(np.isfinite(a).all())
+
+
+def _is_rotation(r0: list[float], r1: list[float], r2: list[float]) -> bool:
+    """Whether the 3x3 block of the rows ``r0, r1, r2`` (lists of at least 3 floats) is a
+    rotation: ``|R^T R - I| <= 1e-6`` entrywise and ``det R >= 0`` (Python floats: nine
+    numbers cost less than numpy's calls)."""
+    a, b, c = r0[0], r0[1], r0[2]
+    d, e, f = r1[0], r1[1], r1[2]
+    g, h, i = r2[0], r2[1], r2[2]
+    tol = 1e-6
+    if not (
+        abs(a * a + d * d + g * g - 1.0) <= tol
+        and abs(b * b + e * e + h * h - 1.0) <= tol
+        and abs(c * c + f * f + i * i - 1.0) <= tol
+        and abs(a * b + d * e + g * h) <= tol
+        and abs(a * c + d * f + g * i) <= tol
+        and abs(b * c + e * f + h * i) <= tol
+    ):
+        return False
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) >= 0
+
+
 def _vec(x: Any, n: int, what: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"{what} must have shape ({n},), got {a.shape}")
-    if not np.isfinite(a).all():
+    if not _all_finite(a):
         raise ValueError(f"{what} contains NaN or inf: {a}")
     return a
 
@@ -129,14 +156,16 @@ class StepInfo:
     * ``base_blend``: 0 (arm does the motion) .. 1 (base does the long-range motion).
     * ``flipped``: the symmetric tcp task is tracking the target's 180-degree flip.
     * ``correction``: largest change made to the solver's answer to enforce the limits
-      exactly (solver tolerance; about 1e-9 with ProxQP, 1e-15 with DAQP).
+      exactly (solver tolerance; about 1e-9 with ProxQP, 1e-15 with DAQP). Computed when
+      first read.
     * ``tcp_target``: the (smoothed) tcp target actually tracked this step.
     * ``unreachable``: the tcp target has not been approached for
       ``TcpTaskConfig.stall_steps`` steps in a row although the tcp is not there (limits,
       floor or reach stop it); ``errors["tcp_position"]`` / ``["tcp_orientation"]`` are
       what remains. ``stalled_steps`` counts those steps.
     * ``relaxed``: limits left out to get a solution, in the documented order
-      (``"acceleration"``, then ``"floor"``); empty normally.
+      (``"acceleration"``, then ``"floor"``: the floor and self-clearance rows made
+      soft); empty normally.
     * ``retried``: the solver's warm-started solve failed and a cold solve succeeded.
     """
 
@@ -179,6 +208,26 @@ def _lazy(name: str) -> property:
 
 StepInfo.errors = _lazy("errors")  # type: ignore[assignment]
 StepInfo.active_limits = _lazy("active_limits")  # type: ignore[assignment]
+StepInfo.correction = _lazy("correction")  # type: ignore[assignment]
+
+
+def _step_info(status, solver, errors, active_limits, solve_time, iterations, base_blend, flipped, correction,
+               tcp_target, unreachable, stalled_steps, relaxed, retried) -> StepInfo:
+    """A :class:`StepInfo` made with one dict update (the per-step path; the same object
+    as the dataclass constructor makes, ``step_time`` 0)."""
+    info = object.__new__(StepInfo)
+    info.__dict__.update(
+        status=status, solver=solver, _lazy_errors=errors, _lazy_active_limits=active_limits, solve_time=solve_time,
+        step_time=0.0, iterations=iterations, base_blend=base_blend, flipped=flipped, _lazy_correction=correction,
+        tcp_target=tcp_target, unreachable=unreachable, stalled_steps=stalled_steps, relaxed=relaxed, retried=retried,
+    )
+    return info
+
+
+def _correction_thunk(x: np.ndarray, xc: np.ndarray) -> Callable[[], float]:
+    """``StepInfo.correction`` on first read: the largest change from the solver's ``x``
+    to the command ``xc`` (both arrays of this step only)."""
+    return lambda: float(np.abs(xc - x).max())
 
 
 class WholeBodyController:
@@ -239,10 +288,12 @@ class WholeBodyController:
             fl = cfg.floor
             frames = fl.frames or FloorClearance.default_frames(robot)
             limits.append(FloorClearance(robot, frames, fl.margin, fl.gain, fl.height, fl.activation, self.tcp_frame))
+        if cfg.clearance is not None and robot.clearance.spheres and robot.clearance.capsules:
+            cl = cfg.clearance
+            limits.append(SelfClearance(robot, cl.margin, cl.gain, cl.activation))
         self._limits = limits
 
         r = cfg.regularization
-        self._H0 = np.diag(np.full(nu, r.damping))
         self._reg_near = np.concatenate([r.base_near, [r.arm]])
         self._reg_far = np.concatenate([r.base_far, [r.arm_far]])
         # Where the tcp is at the nominal posture, in the base frame.
@@ -266,12 +317,30 @@ class WholeBodyController:
         self._prev = np.zeros(nu)
         self._stalled = 0
         self._wheel_matrix = b.wheel_matrix()
+        self._wheel_mat = tuple(float(x) for x in self._wheel_matrix.ravel())
         # Preallocated per-step buffers and index sets.
         self._layout = PinocchioLayout(robot)
+        self._frames_tcp = (self.tcp_frame,)
+        self._frames_gaze = (self.tcp_frame, self.camera_frame)
         self._H = np.empty((nu, nu))
+        self._H_diag = self._H.reshape(-1)[:: nu + 1]  # a view of H's diagonal
         self._g = np.empty(nu)
-        self._diag_flat = np.arange(nu) * (nu + 1)
-        self._arm_flat = np.arange(2, nu) * (nu + 1)
+        self._damping = np.full(nu, r.damping)
+        self._diag_blend, self._diag_vec = None, None
+        # The stacked task rows: tcp, gaze, base command, posture (cost ||A u + nb||^2).
+        k, blocks = 0, []
+        for name in ("tcp", "gaze", "base_command", "posture"):
+            n = self.tasks[name].dim
+            blocks.append(slice(k, k + n))
+            k += n
+        self._A = np.zeros((k, nu))
+        self._nb = np.zeros(k)
+        # The same view objects every step (a task may cache rows it wrote into its view).
+        self._A_blocks = tuple(self._A[sl] for sl in blocks)
+        self._nb_blocks = tuple(self._nb[sl] for sl in blocks)
+        self._on = (False, False, False)  # tcp, gaze, base command rows filled last step
+        self._weight_any: dict[str, tuple[np.ndarray, bool]] = {}
+        self._stall_limits = (t.stall_position**2, t.stall_orientation**2, t.stall_speed)
         self._arm_q = robot.arm_slice
         self._nq = robot.nq
         self.refresh_limits()
@@ -309,14 +378,17 @@ class WholeBodyController:
         if np.any(lo > hi):
             raise ValueError("the constant limits are contradictory (some lower bound > upper bound)")
         self._static_lo, self._static_hi = lo, hi
+        self._static_LH = np.stack([lo, hi])
         self._static_G = np.vstack(static_G) if static_G else None
         self._static_h = np.concatenate(static_h) if static_h else None
         self._wheel = next((lim for lim in self._limits if isinstance(lim, WheelSpeedLimit)), None)
         self._wheel_w = None if self._wheel is None else tuple(float(x) for x in self._wheel.W.ravel())
+        self._wheel_max = None if self._wheel is None else float(self._wheel.h[0])
         # Arm position limits whose bounds() is ArmPositionLimit's own: computed on the arm
         # block only (same numbers, no concatenation).
-        self._fast_arm = {id(lim) for lim in self._dynamic_boxes if type(lim).bounds is ArmPositionLimit.bounds}
-        self._relaxable = [isinstance(lim, FloorClearance) for lim in self._dynamic_ineq]
+        self._box_plan = [(lim, type(lim).bounds is ArmPositionLimit.bounds) for lim in self._dynamic_boxes]
+        # Floor and self-clearance rows are softened together (the "floor" relaxation).
+        self._relaxable = [isinstance(lim, (FloorClearance, SelfClearance)) for lim in self._dynamic_ineq]
         self._rows_cache: tuple | None = None  # (parts, G, h) of the last step
 
     def task(self, name: str) -> Task:
@@ -376,7 +448,7 @@ class WholeBodyController:
         a = np.asarray(q, dtype=float)
         if a.shape != (self._nq,):
             raise ValueError(f"configuration q must have shape ({self._nq},), got {a.shape}")
-        if not np.isfinite(a).all():
+        if not _all_finite(a):
             raise ValueError(f"configuration q contains NaN or inf: {a}")
         return a
 
@@ -388,10 +460,10 @@ class WholeBodyController:
             T = np.asarray(tg.tcp, dtype=float)
             if T.shape != (4, 4):
                 raise ValueError(f"tcp target must be a 4x4 pose, got shape {T.shape}")
-            if not np.isfinite(T).all():
+            r0, r1, r2, r3 = T.tolist()
+            if not math.isfinite(sum(r0) + sum(r1) + sum(r2) + sum(r3)) and not np.isfinite(T).all():
                 raise ValueError("tcp target contains NaN or inf")
-            R = T[:3, :3]
-            if np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0:
+            if not _is_rotation(r0, r1, r2):
                 raise ValueError("tcp target pose: the rotation block is not a rotation matrix")
         elif tg.tcp_twist is not None:
             raise ValueError("tcp_twist given without a tcp target")
@@ -414,8 +486,7 @@ class WholeBodyController:
         ns = self.config.gaze.near_scale
         if ns == 1.0:
             return 1.0
-        tcp = self.tasks["tcp"]
-        z = tcp.far_factor(tcp.last_error)
+        z = self.tasks["tcp"].last_far_factor  # of this step's tcp rows
         return ns ** (1.0 - z) if ns > 0 else z
 
     def _regularization(self, blend: float) -> list[float]:
@@ -429,6 +500,17 @@ class WholeBodyController:
             else:
                 out.append(a + blend * (b - a))
         return out
+
+    def _diagonal(self, blend: float) -> np.ndarray:
+        """``damping + rho`` per variable at this blend (the last one is kept)."""
+        if blend != self._diag_blend:
+            rv, rw, ra = self._regularization(blend)
+            d = self._damping.copy()
+            d[0] += rv
+            d[1] += rw
+            d[2:] += ra
+            self._diag_blend, self._diag_vec = blend, d
+        return self._diag_vec
 
     def _blend(self, q: np.ndarray, p_target: np.ndarray) -> float:
         """0 .. 1: distance from the target to the tcp's nominal position, smoothstepped."""
@@ -469,17 +551,25 @@ class WholeBodyController:
             else:
                 self._rows_finite = c[3]
                 return c[1], c[2], parts
-        dyn = [(np.asarray(d[0], float), np.asarray(d[1], float)) for d in parts if d is not None]
-        Gs = ([G] if G is not None else []) + [d[0] for d in dyn]
-        hs = ([h] if h is not None else []) + [d[1] for d in dyn]
-        if Gs:
-            G, h = np.vstack(Gs), np.concatenate(hs)
+        # Stack into new arrays (the diagnostics keep them; a solver tells changed rows by
+        # identity), static rows first.
+        dyn = [d for d in parts if d is not None]
+        n0 = 0 if G is None else G.shape[0]
+        m = n0 + sum(len(d[1]) for d in dyn)
+        Gn, hn = np.empty((m, self.robot.nu)), np.empty(m)
+        if G is not None:
+            Gn[:n0], hn[:n0] = G, h
+        k = n0
+        for dG, dh in dyn:
+            n = len(dh)
+            Gn[k : k + n], hn[k : k + n] = dG, dh
+            k += n
         # Whether any row besides the static ones (the wheel rows) can bind: only those
         # are checked after the solve.
-        finite = any(bool(np.isfinite(d[1]).any()) for d in dyn)
-        self._rows_cache = (parts, G, h, finite)
+        finite = m > n0 and bool(np.minimum.reduce(hn[n0:]) < np.inf)
+        self._rows_cache = (parts, Gn, hn, finite)
         self._rows_finite = finite
-        return G, h, parts
+        return Gn, hn, parts
 
     def step(self, q: np.ndarray, targets: Targets | Mapping[str, Any] | None = None, dt: float | None = None):
         """One control step at configuration ``q``: returns ``(Command, StepInfo)``.
@@ -494,7 +584,6 @@ class WholeBodyController:
         beyond a joint limit, can get that far.
         """
         t0 = time.perf_counter()
-        robot = self.robot
         dt = self.config.dt if dt is None else dt
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number, got {dt!r}")
@@ -503,12 +592,10 @@ class WholeBodyController:
         q = self._check_q(q)
         tasks = self.tasks
         tcp_task, gaze_task, base_task, posture = tasks["tcp"], tasks["gaze"], tasks["base_command"], tasks["posture"]
-        use_gaze = gaze_p is not None and gaze_task.weight.any()
-        frames = (self.tcp_frame, self.camera_frame) if use_gaze else (self.tcp_frame,)
-        state = KinematicState.from_checked(self._layout, q, frames)
+        use_gaze = gaze_p is not None and self._weighted(gaze_task)
+        state = KinematicState.from_checked(self._layout, q, self._frames_gaze if use_gaze else self._frames_tcp)
 
         tcp_target = None
-        active: list[Task] = []
         if T_raw is not None:
             tcp_target = T_raw
             if self.smoother is not None:
@@ -521,60 +608,72 @@ class WholeBodyController:
                 tcp_task.set_target(tcp_target, twist)
             else:
                 tcp_task.set_target(tcp_target, twist, check=False)
-            active.append(tcp_task)
         if use_gaze:
             gaze_task.point, gaze_task.velocity = gaze_p, gaze_v
-            active.append(gaze_task)
         nominal = self._nominal if posture_target is None else posture_target
         if posture.nominal is not nominal:
             posture.set_target(nominal)
-        if posture.weight.any():
-            active.append(posture)
 
-        # -- objective: H = sum A^T A + diag(rho) + mu I,  g = -sum A^T b ---------------
-        nu = robot.nu
-        blend = 0.0 if tcp_target is None else self._blend(q, tcp_target[:3, 3])
-        H, g = self._H, self._g
-        np.copyto(H, self._H0)
-        rho = self._regularization(blend)
-        H[0, 0] += rho[0]
-        H[1, 1] += rho[1]
-        H.flat[self._arm_flat] += rho[2]
-        g.fill(0.0)
+        # -- objective: the tasks' rows stacked in A (cost ||A u + nb||^2), then
+        #    H = A^T A + diag(damping + rho) + mu I,  g = A^T nb ------------------------
+        A, nb, (A_tcp, A_gaze, A_base, A_post), (nb_tcp, nb_gaze, nb_base, nb_post) = (
+            self._A, self._nb, self._A_blocks, self._nb_blocks)
         task_errors: list[tuple[Task, np.ndarray]] = []
         mu = 0.0
-        for task in active:
-            if task is gaze_task and tcp_target is not None:
-                e, m = task.accumulate(H, g, state, dt, self._gaze_scale())
-            else:
-                e, m = task.accumulate(H, g, state, dt)
+        on = (tcp_target is not None, use_gaze, base_cmd is not None)
+        if tcp_target is not None:
+            e, m = tcp_task.fill_rows(A_tcp, nb_tcp, state, dt)
             mu += m
-            task_errors.append((task, e))
+            task_errors.append((tcp_task, e))
+        if use_gaze:
+            e, m = gaze_task.fill_rows(A_gaze, nb_gaze, state, dt, self._gaze_scale() if tcp_target is not None else 1.0)
+            mu += m
+            task_errors.append((gaze_task, e))
         if base_cmd is not None:
             base_task.command = base_cmd
-            base_task.accumulate(H, g, state, dt)
+            base_task.fill_rows(A_base, nb_base, state, dt)
+        if on != self._on:
+            # A task left out this step contributes zero rows.
+            for k in range(3):
+                if self._on[k] and not on[k]:
+                    self._A_blocks[k].fill(0.0)
+                    self._nb_blocks[k].fill(0.0)
+            self._on = on
+        # Posture rows are always in (weight 0: zero rows).
+        e, m = posture.fill_rows(A_post, nb_post, state, dt)
+        mu += m
+        posture_on = self._weighted(posture)
+        if posture_on:
+            task_errors.append((posture, e))
+        blend = 0.0 if tcp_target is None else self._blend(q, tcp_target[:3, 3])
+        H, g = self._H, self._g
+        np.dot(A.T, A, out=H)
+        Hd = self._H_diag
+        Hd += self._diagonal(blend)
         if mu:
-            H.flat[self._diag_flat] += mu
+            Hd += mu
+        np.dot(A.T, nb, out=g)
 
         # -- constraints --------------------------------------------------------------
         prev = self._prev
-        lo, hi = self._static_lo.copy(), self._static_hi.copy()
+        LH = self._static_LH.copy()  # [lower; upper], fresh: the diagnostics keep it
+        lo, hi = LH[0], LH[1]
         entries: list[tuple[Limit, np.ndarray, np.ndarray, bool]] = []  # (limit, lower, upper, arm block only)
         q_arm = q[self._arm_q]
-        for lim in self._dynamic_boxes:
-            if id(lim) in self._fast_arm:
-                bl, bu = lim.arm_bounds(q_arm, dt)
+        for lim, fast in self._box_plan:
+            if fast:
+                b = lim.stacked_arm_bounds(q_arm, dt)
                 a_lo, a_hi = lo[2:], hi[2:]
-                np.maximum(a_lo, bl, out=a_lo)
-                np.minimum(a_hi, bu, out=a_hi)
-                entries.append((lim, bl, bu, True))
+                np.maximum(a_lo, b[0], out=a_lo)
+                np.minimum(a_hi, b[1], out=a_hi)
+                entries.append((lim, b[0], b[1], True))
             else:
                 bl, bu = lim.bounds(state, dt, prev)
                 bl, bu = np.asarray(bl, float), np.asarray(bu, float)
                 np.maximum(lo, bl, out=lo)
                 np.minimum(hi, bu, out=hi)
                 entries.append((lim, bl, bu, False))
-        yielding = [lim.bounds(state, dt, prev) for lim in self._yielding]
+        yielding = [lim.bounds(state, dt, prev) for lim in self._yielding] if self._yielding else []
         lo_firm, hi_firm = lo, hi
         if yielding:
             lo, hi = lo.copy(), hi.copy()
@@ -588,93 +687,99 @@ class WholeBodyController:
         res = self.solver.solve(H, g, lo, hi, G, h)
         solve_time, iterations, retried = res.solve_time, res.iterations, getattr(res, "retried", False)
         relaxed: tuple[str, ...] = ()
-        # Floor rows can only be the conflict where one of them is finite (near the floor).
-        has_floor = any(rel and p is not None and bool(np.isfinite(p[1]).any()) for p, rel in zip(parts, self._relaxable))
-        if res.x is None and (yielding or has_floor):
-            # Relax in the documented order: the floor rows become soft (one slack), then
-            # the acceleration limit is left out as well.
-            plans = [("floor",)] if has_floor else []
-            if yielding:
-                plans.append(("floor", "acceleration") if has_floor else ("acceleration",))
-            for names in plans:
-                if "acceleration" in names:
-                    lo, hi, yielding = lo_firm, hi_firm, []
-                if "floor" in names:
-                    r2 = self._solve_soft_floor(H, g, lo, hi, G, h, parts)
-                else:
-                    r2 = self.solver.solve(H, g, lo, hi, G, h)
-                solve_time += r2.solve_time
-                iterations += r2.iterations
-                if r2.x is not None:
-                    res, relaxed = r2, names
-                    break
-            if "floor" in relaxed:  # the soft rows are not checked or reported as hard ones
-                G, h, parts = self._rows(state, dt, prev, skip_relaxable=True)
-        status, correction = res.status, 0.0
+        if res.x is None:
+            # Floor rows can only be the conflict where one of them is finite (near the floor).
+            has_floor = any(rel and p is not None and bool(np.isfinite(p[1]).any()) for p, rel in zip(parts, self._relaxable))
+            if yielding or has_floor:
+                # Relax in the documented order: the floor rows become soft (one slack),
+                # then the acceleration limit is left out as well.
+                plans = [("floor",)] if has_floor else []
+                if yielding:
+                    plans.append(("floor", "acceleration") if has_floor else ("acceleration",))
+                for names in plans:
+                    if "acceleration" in names:
+                        lo, hi, yielding = lo_firm, hi_firm, []
+                    if "floor" in names:
+                        r2 = self._solve_soft_floor(H, g, lo, hi, G, h, parts)
+                    else:
+                        r2 = self.solver.solve(H, g, lo, hi, G, h)
+                    solve_time += r2.solve_time
+                    iterations += r2.iterations
+                    if r2.x is not None:
+                        res, relaxed = r2, names
+                        break
+                if "floor" in relaxed:  # the soft rows are not checked or reported as hard ones
+                    G, h, parts = self._rows(state, dt, prev, skip_relaxable=True)
+        status = res.status
         x = res.x
+        a, b_, c, d = self._wheel_mat
         if x is not None:
             xc = np.minimum(np.maximum(x, lo), hi)
-            ww = self._wheel_w
-            if ww is not None:
-                a, b_, c, d = ww
-                v, w = float(xc[0]), float(xc[1])
-                ws = max(abs(a * v + b_ * w), abs(c * v + d * w))
-                hmax = float(self._wheel.h[0])
+            v, w = xc[:2].tolist()
+            wheel = self._wheel
+            if wheel is not None:
+                wa, wb, wc, wd = self._wheel_w
+                ws = max(abs(wa * v + wb * w), abs(wc * v + wd * w))
+                hmax = self._wheel_max
                 if ws > hmax:
                     xc[:2] *= hmax / ws
-            correction = float(np.abs(xc - x).max())
+                    v, w = xc[:2].tolist()
             if self._rows_finite and (G @ xc - h > 1e-6 * (1.0 + np.abs(h))).any():
                 # Rows other than the wheel limits (already enforced above) are violated:
                 # the solver's answer is not trustworthy.
                 status, x = "constraint_violation", None
+                correction: Any = 0.0
             else:
-                x = xc
+                correction = _correction_thunk(x, xc)
+                x = u = xc
         if x is None:
-            u = np.zeros(nu)
-        else:
-            u = x
+            u = np.zeros(self.robot.nu)
+            v = w = 0.0
+            correction = 0.0
         self._prev = u
 
         # -- unreachable target: no progress while the tcp is not there ------------------
         stalled_steps = self._stalled
         if tcp_target is not None and x is not None:
-            e = task_errors[0][1]
-            de = tcp_task.last_jacobian @ u
-            if tcp_task.last_feedforward is not None:
-                de -= tcp_task.last_feedforward
-            ex, ey, ez, ea, eb, ec = e.tolist()
-            tc = self.config.tcp
-            if ex * ex + ey * ey + ez * ez > tc.stall_position**2 or ea * ea + eb * eb + ec * ec > tc.stall_orientation**2:
-                # Closing speed of the task's own weighted error |W e| (m/s-equivalent).
-                we = tcp_task.last_weight * e
-                nw = math.sqrt(float(we @ we))
-                stalled = nw == 0.0 or -float(we @ (tcp_task.last_weight * de)) / nw < tc.stall_speed
+            e, (w0, w1, w2, w3, w4, w5), ff = tcp_task.last_terms
+            e0, e1, e2, e3, e4, e5 = e.tolist()
+            p2, o2, stall_speed = self._stall_limits
+            if e0 * e0 + e1 * e1 + e2 * e2 > p2 or e3 * e3 + e4 * e4 + e5 * e5 > o2:
+                # Closing speed of the task's own weighted error |W e| (m/s-equivalent):
+                # -(W e) . (W (J u - ff)) / |W e|, with A = W J the task's rows.
+                d0, d1, d2, d3, d4, d5 = (A_tcp @ u).tolist()
+                if ff is not None:
+                    f0, f1, f2, f3, f4, f5 = ff
+                    d0, d1, d2, d3, d4, d5 = d0 - w0 * f0, d1 - w1 * f1, d2 - w2 * f2, d3 - w3 * f3, d4 - w4 * f4, d5 - w5 * f5
+                e0, e1, e2, e3, e4, e5 = w0 * e0, w1 * e1, w2 * e2, w3 * e3, w4 * e4, w5 * e5
+                nw = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5)
+                closing = -(e0 * d0 + e1 * d1 + e2 * d2 + e3 * d3 + e4 * d4 + e5 * d5)
+                stalled = nw == 0.0 or closing / nw < stall_speed
             else:
                 stalled = False
             stalled_steps = self._stalled = self._stalled + 1 if stalled else 0
         elif tcp_target is None:
             stalled_steps = self._stalled = 0
 
-        cmd = Command(float(u[0]), float(u[1]), u[2:].copy(), self._wheel_matrix @ u[:2], hold=x is None)
-        info = StepInfo(
-            status=status,
-            solver=self.solver.name,
-            errors=self._errors_thunk(task_errors, posture, state, base_cmd, u),
-            active_limits=() if x is None else self._active_thunk(u, lo, hi, entries, yielding, G, h, parts),
-            solve_time=solve_time,
-            step_time=0.0,
-            iterations=iterations,
-            base_blend=blend,
-            flipped=tcp_task.flipped and tcp_target is not None,
-            correction=correction,
-            tcp_target=tcp_target,
-            unreachable=stalled_steps >= self.config.tcp.stall_steps,
-            stalled_steps=stalled_steps,
-            relaxed=relaxed,
-            retried=retried,
+        cmd = Command(v, w, u[2:].copy(), np.array((a * v + b_ * w, c * v + d * w)), x is None)
+        info = _step_info(
+            status, self.solver.name,
+            self._errors_thunk(task_errors, None if posture_on else posture, state, base_cmd, u),
+            () if x is None else self._active_thunk(u, lo, hi, entries, yielding, G, h, parts),
+            solve_time, iterations, blend, tcp_task.flipped and tcp_target is not None, correction, tcp_target,
+            stalled_steps >= self.config.tcp.stall_steps, stalled_steps, relaxed, retried,
         )
         info.step_time = time.perf_counter() - t0
         return cmd, info
+
+    def _weighted(self, task: Task) -> bool:
+        """Whether ``task`` has a nonzero weight (kept per weight array: weights are
+        read-only and replaced, never changed in place)."""
+        w = task.weight
+        c = self._weight_any.get(task.name)
+        if c is None or c[0] is not w:
+            c = self._weight_any[task.name] = (w, bool(w.any()))
+        return c[1]
 
     #: Weight (per (m/s)^2) of the slack of the floor rows once they are made soft.
     floor_slack_weight = 1e4
@@ -705,16 +810,16 @@ class WholeBodyController:
     # ------------------------------------------------------------------ diagnostics
     def _errors_thunk(self, task_errors, posture, state, base_cmd, u) -> Callable[[], dict[str, float]]:
         # The errors of the tasks in the QP, the base command residual, then the posture
-        # error when the posture task was off (weight 0).
-        extra = None if any(t is posture for t, _ in task_errors) else posture.compute_error(state)
-        base_res = None if base_cmd is None else u[:2] - base_cmd
+        # error when the posture task was off (``posture`` given; weight 0).
+        extra = None if posture is None else posture.compute_error(state)
 
         def errors() -> dict[str, float]:
             out: dict[str, float] = {}
             for task, e in task_errors:
                 out.update(task.error_summary(e))
-            if base_res is not None:
-                out["base_command"] = math.sqrt(float(base_res @ base_res))
+            if base_cmd is not None:
+                r = u[:2] - base_cmd
+                out["base_command"] = math.sqrt(float(r @ r))
             if extra is not None:
                 out.update(posture.error_summary(extra))
             return out
@@ -722,10 +827,9 @@ class WholeBodyController:
         return errors
 
     def _active_thunk(self, u, lo, hi, entries, yielding, G, h, parts) -> Callable[[], tuple[str, ...]]:
-        static_boxes = list(self._static_boxes)
-        static_rows = list(self._static_rows)
-        dynamic_ineq = list(self._dynamic_ineq)
-        yielding_limits = list(self._yielding) if yielding else []
+        # refresh_limits replaces these lists (never changes them): keeping them is enough.
+        static_boxes, static_rows, dynamic_ineq = self._static_boxes, self._static_rows, self._dynamic_ineq
+        yielding_limits = self._yielding if yielding else []
         names_u = self.variable_names
 
         def active() -> tuple[str, ...]:

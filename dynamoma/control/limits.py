@@ -78,6 +78,7 @@ class ArmPositionLimit(Limit):
     contains 0; at or outside a limit it contains a velocity back inside (at most
     ``qd_max``), so it is never empty and never conflicts with :class:`ArmVelocityLimit`.
     With ``gain <= 1`` a joint inside its limits stays inside after the step.
+    ``lower``, ``upper`` and ``vmax`` are read-only arrays: assign new ones to change them.
     """
 
     name = "arm_position"
@@ -90,9 +91,17 @@ class ArmPositionLimit(Limit):
         self.gain = float(gain)
         self.lower = robot.arm_lower + margin
         self.upper = robot.arm_upper - margin
-        self.vmax = robot.arm_velocity_limit.copy() if velocity_limit is None else np.asarray(velocity_limit, float)
+        self.vmax = robot.arm_velocity_limit.copy() if velocity_limit is None else np.array(velocity_limit, dtype=float)
         self._sl = robot.arm_slice
         self._inf = np.full(robot.nu - robot.n_arm, np.inf)
+        for a in (self.lower, self.upper, self.vmax):
+            a.setflags(write=False)  # replace a limit rather than edit it (cached below)
+        self._set_stacked()
+
+    def _set_stacked(self) -> None:
+        self._lu = np.stack([self.lower, self.upper])
+        self._neg_vmax = -self.vmax
+        self._lu_keep = (self.lower, self.upper, self.vmax)
 
     def arm_bounds(self, q_arm: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` of the arm joint velocities (rad/s) at arm posture ``q_arm``."""
@@ -101,6 +110,18 @@ class ArmPositionLimit(Limit):
         lo = np.minimum(np.maximum(k * (self.lower - q_arm), -vmax), vmax)
         hi = np.minimum(np.maximum(k * (self.upper - q_arm), -vmax), vmax)
         return lo, hi
+
+    def stacked_arm_bounds(self, q_arm: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`arm_bounds` as one new ``(2, n_arm)`` array ``[lower; upper]`` (the same
+        numbers, in four numpy calls instead of eight)."""
+        keep = self._lu_keep
+        if keep[0] is not self.lower or keep[1] is not self.upper or keep[2] is not self.vmax:  # one was replaced
+            self._set_stacked()
+        b = np.subtract(self._lu, q_arm)
+        b *= self.gain / dt
+        np.maximum(b, self._neg_vmax, out=b)
+        np.minimum(b, self.vmax, out=b)
+        return b
 
     def bounds(self, state, dt, previous):
         lo, hi = self.arm_bounds(state.q[self._sl], dt)

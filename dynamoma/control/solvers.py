@@ -26,6 +26,7 @@ run.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -72,6 +73,7 @@ class QPSolver:
         self.eps_abs, self.eps_rel, self.max_iter, self.warm_start = eps_abs, eps_rel, max_iter, warm_start
 
     def solve(self, H, g, lb, ub, G=None, h=None) -> QPResult:
+        """Solve; ``x`` of the result is a new array (the caller may keep it)."""
         t0 = time.perf_counter()
         try:
             res = self._solve(H, g, lb, ub, G, h)
@@ -79,7 +81,10 @@ class QPSolver:
             self.reset()
             res = QPResult(None, f"error: {type(exc).__name__}: {exc}")
         res.solve_time = time.perf_counter() - t0
-        if res.x is not None and not np.isfinite(res.x).all():
+        x = res.x
+        # A sum of squares is finite only if every entry is (or look entry by entry when
+        # it overflows).
+        if x is not None and not math.isfinite(x @ x) and not np.isfinite(x).all():
             self.reset()
             res.x, res.status = None, "error: non-finite solution"
         return res
@@ -230,7 +235,8 @@ class DAQPSolver(QPSolver):
         if flag <= 0:
             self.reset()
             return QPResult(None, _DAQP_STATUS.get(flag, f"exitflag_{flag}"), int(info["iterations"]))
-        return QPResult(np.array(x, dtype=float), "solved", int(info["iterations"]))
+        # daqp returns a new float array on every solve: no copy needed.
+        return QPResult(np.asarray(x, dtype=float), "solved", int(info["iterations"]))
 
 
 _DAQP_STATUS = {

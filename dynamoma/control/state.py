@@ -26,6 +26,13 @@ __all__ = ["KinematicState", "PinocchioLayout"]
 _LWA = pin.LOCAL_WORLD_ALIGNED
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when its entries are consecutive, else ``idx`` itself."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class PinocchioLayout:
     """Where ``q = [x, y, theta, arm..., gripper]`` and ``u = [v, omega, arm...]`` sit in the
     Pinocchio model of a :class:`~dynamoma.kinematics.robot.RobotModel`, worked out once
@@ -47,6 +54,10 @@ class PinocchioLayout:
         self.qpin = pin.neutral(model)
         self._arm = slice(3, 3 + robot.n_arm)
         self._fid: dict[str, int] = {}
+        self._fids: dict[tuple[str, ...], tuple[tuple[str, int], ...]] = {}
+        # Slices where the joints' configuration entries are contiguous (the usual case).
+        self._arm_dst = _as_slice(self.arm_iq)
+        self._grip_dst = _as_slice(self.grip_iq)
 
     def frame_id(self, frame: str) -> int:
         fid = self._fid.get(frame)
@@ -54,20 +65,34 @@ class PinocchioLayout:
             fid = self._fid[frame] = self.robot.frame_id(frame)  # raises with close names
         return fid
 
+    def frame_ids(self, frames: Iterable[str]) -> tuple[tuple[str, int], ...]:
+        """``(name, id)`` of each frame (looked up once per tuple of names)."""
+        key = frames if isinstance(frames, tuple) else tuple(frames)
+        ids = self._fids.get(key)
+        if ids is None:
+            ids = self._fids[key] = tuple((f, self.frame_id(f)) for f in key)
+        return ids
+
     def update(self, q: np.ndarray) -> None:
         """Forward kinematics and joint Jacobians at the (validated) configuration ``q``."""
         qp = self.qpin
-        th = q[2]
-        qp[0], qp[1], qp[2], qp[3] = q[0], q[1], math.cos(th), math.sin(th)
-        qp[self.arm_iq] = q[self._arm]
+        x, y, th = q[:3].tolist()
+        qp[:4] = (x, y, math.cos(th), math.sin(th))
+        qp[self._arm_dst] = q[self._arm]
         if self.n_grip:
-            qp[self.grip_iq] = q[-1] / self.n_grip
+            qp[self._grip_dst] = q[-1] / self.n_grip
         pin.computeJointJacobians(self.model, self.data, qp)
         pin.updateFramePlacements(self.model, self.data)
 
     def pose(self, fid: int) -> np.ndarray:
         """4x4 world pose of frame ``fid`` from the last :meth:`update`."""
-        return self.data.oMf[fid].homogeneous
+        # updateFramePlacement returns the placement it recomputes (the same numbers as
+        # data.oMf[fid], at less cost than indexing oMf).
+        return pin.updateFramePlacement(self.model, self.data, fid).homogeneous
+
+    def translation(self, fid: int) -> np.ndarray:
+        """World position (m) of frame ``fid`` from the last :meth:`update`."""
+        return pin.updateFramePlacement(self.model, self.data, fid).translation
 
     def jacobian(self, fid: int) -> np.ndarray:
         """6 x nu command-space Jacobian of frame ``fid`` (world axes) from the last update."""
@@ -107,8 +132,7 @@ class KinematicState:
         self.robot, self.q, self._layout = layout.robot, q, layout
         layout.update(q)
         poses, jacs = {}, {}
-        for f in frames:
-            fid = layout.frame_id(f)
+        for f, fid in layout.frame_ids(frames):
             poses[f] = layout.pose(fid)
             jacs[f] = layout.jacobian(fid)
         self._poses, self._jacs = poses, jacs
@@ -150,7 +174,7 @@ class KinematicState:
         lay = self._layout
         if lay is None:
             return self.pose(frame)[:3, 3]
-        return lay.data.oMf[lay.frame_id(frame)].translation
+        return lay.translation(lay.frame_id(frame))
 
     def jacobian(self, frame: str) -> np.ndarray:
         """6 x nu Jacobian of ``frame`` w.r.t. ``u = [v, omega, arm]``: rows [linear; angular],

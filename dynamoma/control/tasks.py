@@ -14,6 +14,11 @@ Every task has
 
 The velocity task :class:`BaseCommandTask` has no configuration error: its ``A`` selects
 ``(v, omega)`` and ``b`` is the command.
+
+The controller does not add the tasks' costs one by one: each task writes its rows ``A`` and
+``-b`` into one preallocated stack (:meth:`Task.fill_rows`), and the objective is one
+product ``H = A^T A``, ``g = -A^T b`` over the stack (the same terms as
+:meth:`Task.accumulate`, summed in another order).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from dynamoma.kinematics.rotations import FLIP_Z, rotation_distance
+from dynamoma.kinematics.rotations import FLIP_Z
 
 __all__ = ["Task", "TcpPoseTask", "GazeTask", "BaseCommandTask", "PostureTask"]
 
@@ -37,6 +42,8 @@ def _weights(weight: float | Sequence[float], dim: int, name: str) -> np.ndarray
         raise ValueError(f"{name} weight must be a number or have shape ({dim},), got {w.shape}")
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError(f"{name} weight must be finite and >= 0, got {w}")
+    w = w.copy()
+    w.setflags(write=False)  # change a weight with set_weight (the controller caches rows of it)
     return w
 
 
@@ -88,7 +95,8 @@ class Task:
         self.lm_damping = _scalar(lm_damping, f"{self.name} lm_damping")
 
     def set_weight(self, weight: float | Sequence[float]) -> None:
-        """Cost weight(s), a number or one per error component, >= 0."""
+        """Cost weight(s), a number or one per error component, >= 0. ``weight`` becomes a
+        new read-only array: change it with this method, not in place."""
         self.weight = _weights(weight, self.dim, self.name)
 
     # -- to implement -------------------------------------------------------------------
@@ -148,6 +156,23 @@ class Task:
             we = w * e
             return self.lm_damping * float(we @ we)
         return 0.0
+
+    def fill_rows(self, A: np.ndarray, nb: np.ndarray, state, dt: float, weight_scale: float = 1.0) -> tuple[np.ndarray, float]:
+        """Write this task's cost rows in place: ``A`` (dim x nu) ``= W J`` and ``nb`` (dim)
+        ``= -W r`` (weights times ``weight_scale``), so that the cost is
+        ``||A u + nb||^2``. Returns ``(error, mu)``, as :meth:`accumulate`."""
+        e, J = self.error_and_jacobian(state)
+        r = self.target_rate(e, dt, self.feedforward(state))
+        w = self.effective_weight(e)
+        if weight_scale != 1.0:
+            w = w * weight_scale
+        self.last_weight = w
+        np.multiply(J, w[:, None], out=A)
+        np.multiply(r, -w, out=nb)
+        if self.lm_damping:
+            we = w * e
+            return e, self.lm_damping * float(we @ we)
+        return e, 0.0
 
     def error_summary(self, error: np.ndarray) -> dict[str, float]:
         """Scalar diagnostics of an error (for ``StepInfo.errors``)."""
@@ -214,6 +239,8 @@ class TcpPoseTask(Task):
         self.last_jacobian: np.ndarray | None = None
         self.last_feedforward: np.ndarray | None = None
         self.last_weight: np.ndarray | None = None
+        self.last_far_factor = 1.0
+        self.last_terms = None
 
     def set_weights(self, position_weight: float, orientation_weight: float) -> None:
         """Position (per m/s) and orientation (per rad/s) weights."""
@@ -221,6 +248,7 @@ class TcpPoseTask(Task):
         o = _scalar(orientation_weight, "tcp orientation_weight")
         self.position_weight, self.orientation_weight = p, o
         self.weight = np.array([p, p, p, o, o, o])
+        self.weight.setflags(write=False)
 
     def set_target(self, pose: np.ndarray, twist: np.ndarray | None = None, check: bool = True) -> None:
         """Target 4x4 world pose, and optionally its twist ``[v (m/s), w (rad/s)]`` (world).
@@ -264,14 +292,17 @@ class TcpPoseTask(Task):
         Rt = self.target[:3, :3]
         if not self.symmetric:
             return Rt
-        Rf = Rt @ FLIP_Z
-        d0, d1 = rotation_distance(R, Rt), rotation_distance(R, Rf)
+        # Geodesic distances to R* and to its flip R* FLIP_Z (columns x and y negated) from
+        # the traces tr(R^T R*) and tr(R^T R* FLIP_Z), column by column.
+        c0, c1, c2 = (R * Rt).sum(axis=0).tolist()
+        d0 = math.acos(min(max((c0 + c1 + c2 - 1.0) * 0.5, -1.0), 1.0))
+        d1 = math.acos(min(max((c2 - c0 - c1 - 1.0) * 0.5, -1.0), 1.0))
         if self.flipped:
             if d0 < d1 - self.flip_hysteresis:
                 self.flipped = False
         elif d1 < d0 - self.flip_hysteresis:
             self.flipped = True
-        return Rf if self.flipped else Rt
+        return Rt @ FLIP_Z if self.flipped else Rt
 
     def _parts(self, state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.target is None:
@@ -317,6 +348,76 @@ class TcpPoseTask(Task):
             ff[3:] = Jl @ tw[3:]
         self.last_jacobian, self.last_feedforward = J, ff
         return e, self._add_terms(H, g, e, J, ff, dt, weight_scale)
+
+    def fill_rows(self, A, nb, state, dt, weight_scale=1.0):
+        # Task.fill_rows with the six error, rate and weight numbers as Python floats (for
+        # six numbers numpy's per-call cost dominates) and Jlog3 evaluated once for the
+        # rows and the feed-forward.
+        if self.target is None:
+            raise ValueError("TcpPoseTask has no target: call set_target(pose) first")
+        T = state.pose(self.frame)
+        R = T[:3, :3]
+        E = R @ self._target_rotation(R).T
+        Jl = pin.Jlog3(E)
+        J6 = state.jacobian(self.frame)
+        px, py, pz = T[:3, 3].tolist()
+        tx, ty, tz = self.target[:3, 3].tolist()
+        ex, ey, ez = px - tx, py - ty, pz - tz
+        ea, eb, ec = pin.log3(E).tolist()
+        e = np.array((ex, ey, ez, ea, eb, ec))
+        self.last_error = e
+        # Far factor (orientation_blend) and the weights.
+        d = math.sqrt(ex * ex + ey * ey + ez * ez)
+        lo, hi = self.orientation_blend
+        if d <= lo:
+            z = 0.0
+        else:
+            z = min((d - lo) / (hi - lo), 1.0)
+            z = z * z * (3.0 - 2.0 * z)
+        self.last_far_factor = z
+        w0, w1, w2, w3, w4, w5 = self.weight.tolist()
+        fs = self.orientation_far_scale
+        if fs != 1.0 and z != 0.0:
+            f = fs**z if fs > 0 else 1.0 - z
+            w3, w4, w5 = w3 * f, w4 * f, w5 * f
+        if weight_scale != 1.0:
+            w0, w1, w2, w3, w4, w5 = (w * weight_scale for w in (w0, w1, w2, w3, w4, w5))
+        # Wanted rate: -gain e / dt, scaled as a whole under the speed caps, + feed-forward.
+        c = -self.gain / dt
+        r0, r1, r2, r3, r4, r5 = c * ex, c * ey, c * ez, c * ea, c * eb, c * ec
+        s = 1.0
+        if self.max_linear_speed is not None:
+            n = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+            if n > self.max_linear_speed:
+                s = self.max_linear_speed / n
+        if self.max_angular_speed is not None:
+            n = math.sqrt(r3 * r3 + r4 * r4 + r5 * r5)
+            if n * s > self.max_angular_speed:
+                s = self.max_angular_speed / n
+        if s < 1.0:
+            r0, r1, r2, r3, r4, r5 = r0 * s, r1 * s, r2 * s, r3 * s, r4 * s, r5 * s
+        tw = self.target_twist
+        ff = None
+        if tw is not None:
+            f0, f1, f2 = tw[:3].tolist()
+            f3, f4, f5 = (Jl @ tw[3:]).tolist()
+            ff = (f0, f1, f2, f3, f4, f5)
+            r0, r1, r2, r3, r4, r5 = r0 + f0, r1 + f1, r2 + f2, r3 + f3, r4 + f4, r5 + f5
+        w = (w0, w1, w2, w3, w4, w5)
+        #: (error, weights, feed-forward or None) of the last fill_rows, as floats.
+        self.last_terms = (e, w, ff)
+        # A = W [J_lin; Jlog3^T J_ang],  nb = -W r.
+        if w0 == w1 == w2:
+            np.multiply(J6[:3], w0, out=A[:3])
+        else:
+            np.multiply(J6[:3], ((w0,), (w1,), (w2,)), out=A[:3])
+        np.dot(Jl.T, J6[3:], out=A[3:])
+        A[3:] *= w3 if w3 == w4 == w5 else np.array(((w3,), (w4,), (w5,)))
+        nb[:] = (-w0 * r0, -w1 * r1, -w2 * r2, -w3 * r3, -w4 * r4, -w5 * r5)
+        if self.lm_damping:
+            a, b_, c_, d_, e_, f_ = w0 * ex, w1 * ey, w2 * ez, w3 * ea, w4 * eb, w5 * ec
+            return e, self.lm_damping * (a * a + b_ * b_ + c_ * c_ + d_ * d_ + e_ * e_ + f_ * f_)
+        return e, 0.0
 
     def feedforward(self, state) -> np.ndarray | None:
         if self.target_twist is None:
@@ -513,6 +614,18 @@ class BaseCommandTask(Task):
         g[1] -= w1 * (w1 * c1)
         return np.zeros(2), 0.0
 
+    def fill_rows(self, A, nb, state, dt, weight_scale=1.0):
+        # A = [diag(w) | 0], nb = -w * command; the zero columns stay as the caller left them.
+        if self.command is None:
+            raise ValueError("BaseCommandTask has no target: call set_target((v, omega)) first")
+        w0, w1 = self.weight.tolist()
+        if weight_scale != 1.0:
+            w0, w1 = w0 * weight_scale, w1 * weight_scale
+        c0, c1 = self.command.tolist()
+        A[0, 0], A[1, 1] = w0, w1
+        nb[0], nb[1] = -w0 * c0, -w1 * c1
+        return np.zeros(2), 0.0
+
 
 class PostureTask(Task):
     """Arm joints towards a nominal posture: ``e = q_arm - q_nominal``, ``J = [0 | I]``.
@@ -538,6 +651,8 @@ class PostureTask(Task):
         self.max_speed = None if max_speed is None else _scalar(max_speed, "posture max_speed")
         self._J: np.ndarray | None = None
         self._diag, self._diag_m = None, -1  # flat indices of the arm block's diagonal in H
+        self._rows_A = self._rows_key = self._rows_w = None  # fill_rows' constant part
+        self._rows_scale = 1.0
         self.set_target(nominal)
 
     def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
@@ -571,6 +686,28 @@ class PostureTask(Task):
         g[-n:] -= w2 * self.target_rate(e, dt)
         if self.lm_damping:
             we = w * e
+            return e, self.lm_damping * float(we @ we)
+        return e, 0.0
+
+    def fill_rows(self, A, nb, state, dt, weight_scale=1.0):
+        # A = [0 | diag(w)] (written only when the weights change), nb = -w * rate.
+        e = self.compute_error(state)
+        w = self.weight  # read-only: a new weight is a new array
+        if self._rows_A is not A or self._rows_key is not w or self._rows_scale != weight_scale:
+            A.fill(0.0)
+            n, m = A.shape
+            i = np.arange(n)
+            A[i, m - n + i] = w * weight_scale
+            self._rows_A, self._rows_key, self._rows_scale, self._rows_w = A, w, weight_scale, -(w * weight_scale)
+        c = -self.gain / dt
+        if self.max_speed is not None:
+            n = -c * math.sqrt(float(e @ e))  # |rate|
+            if n > self.max_speed:
+                c *= self.max_speed / n
+        np.multiply(e, self._rows_w, out=nb)
+        nb *= c
+        if self.lm_damping:
+            we = w * weight_scale * e
             return e, self.lm_damping * float(we @ we)
         return e, 0.0
 

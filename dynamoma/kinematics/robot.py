@@ -27,7 +27,7 @@ from typing import Literal, Sequence
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["DiffDriveParams", "CameraIntrinsics", "RobotFrames", "RobotModel", "SHIPPED_ROBOT"]
+__all__ = ["DiffDriveParams", "CameraIntrinsics", "RobotFrames", "SelfClearanceModel", "RobotModel", "SHIPPED_ROBOT"]
 
 #: The shipped robot's description (URDF + sidecar TOML).
 SHIPPED_ROBOT = Path(__file__).resolve().parents[2] / "robots" / "mobile_ur5" / "mobile_ur5.toml"
@@ -123,6 +123,33 @@ class RobotFrames:
     camera: str = "camera_optical"
 
 
+@dataclass(frozen=True)
+class SelfClearanceModel:
+    """Parts of the robot that its joint limits alone do not keep apart, as simple shapes.
+
+    ``spheres``: ``(frame, radius)`` pairs, a sphere (m) about a frame's origin (e.g. a
+    wrist camera's housing); ``capsules``: ``(frame_a, frame_b, radius)``, a capsule (m)
+    about the segment between two frames' origins (e.g. a forearm). Every sphere is kept
+    clear of every capsule by the whole-body controller
+    (:class:`dynamoma.control.clearance.SelfClearance`). Empty by default: no rows.
+    """
+
+    spheres: tuple[tuple[str, float], ...] = ()
+    capsules: tuple[tuple[str, str, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        try:
+            spheres = tuple((str(f), float(r)) for f, r in self.spheres)
+            capsules = tuple((str(a), str(b), float(r)) for a, b, r in self.capsules)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"self clearance: spheres are [frame, radius], capsules [frame_a, frame_b, radius]: {exc}") from None
+        for r in [s[1] for s in spheres] + [c[2] for c in capsules]:
+            if not (math.isfinite(r) and r >= 0.0):
+                raise ValueError(f"self clearance: radii must be finite and >= 0, got {r}")
+        object.__setattr__(self, "spheres", spheres)
+        object.__setattr__(self, "capsules", capsules)
+
+
 def _finite_vector(x: np.ndarray | Sequence[float], n: int, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
@@ -150,6 +177,7 @@ class RobotModel:
         camera: CameraIntrinsics = CameraIntrinsics(),
         ready: Sequence[float] | None = None,
         package_dirs: Sequence[str | Path] | None = None,
+        clearance: SelfClearanceModel = SelfClearanceModel(),
     ) -> None:
         path = Path(urdf_path)
         if not path.is_file():
@@ -164,10 +192,14 @@ class RobotModel:
         self.frames = frames
         self.base = base
         self.camera = camera
+        self.clearance = clearance
 
         for role, name in vars(frames).items():
             if not self.model.existFrame(name):
                 raise ValueError(f"{path.name}: frame {name!r} (role {role!r}) not in the URDF")
+        for name in {s[0] for s in clearance.spheres} | {f for c in clearance.capsules for f in c[:2]}:
+            if not self.model.existFrame(name):
+                raise ValueError(f"{path.name}: self-clearance frame {name!r} not in the URDF")
         self.arm_joints = tuple(arm_joints)
         self.gripper_joints = tuple(gripper_joints)
         arm_iq, arm_iv = self._joint_indices(self.arm_joints, "arm")
@@ -214,7 +246,7 @@ class RobotModel:
             cfg = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"{path}: invalid TOML: {exc}") from exc
-        known = {"urdf", "frames", "joints", "base", "camera", "postures"}
+        known = {"urdf", "frames", "joints", "base", "camera", "postures", "clearance"}
         unknown = set(cfg) - known
         if unknown:
             raise ValueError(f"{path}: unknown keys {sorted(unknown)}; expected {sorted(known)}")
@@ -224,7 +256,7 @@ class RobotModel:
         def section(name: str, kind: type):
             try:
                 return kind(**cfg.get(name, {}))
-            except TypeError as exc:
+            except (TypeError, ValueError) as exc:
                 raise ValueError(f"{path}: bad [{name}] section: {exc}") from exc
 
         return cls(
@@ -235,6 +267,7 @@ class RobotModel:
             base=section("base", DiffDriveParams),
             camera=section("camera", CameraIntrinsics),
             ready=cfg.get("postures", {}).get("ready"),
+            clearance=section("clearance", SelfClearanceModel),
         )
 
     @classmethod

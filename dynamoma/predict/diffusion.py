@@ -166,7 +166,30 @@ class RegressionPredictor(LearnedPredictor):
 _BY_METHOD = {c.method: c for c in (DiffusionPredictor, VanillaDiffusionPredictor, RegressionPredictor)}
 
 
+#: Predictors built by :func:`load_predictor`, by checkpoint file (path, size, mtime), seed
+#: and options.
+_LOADED: dict[tuple, LearnedPredictor] = {}
+
+
 def load_predictor(path: str | Path | None = None, seed: int = 0, **kwargs) -> LearnedPredictor:
-    """The predictor of the checkpoint's method (default: :func:`default_checkpoint`)."""
-    core, fcfg, meta = load_checkpoint(path or default_checkpoint())
-    return _BY_METHOD[core.method](core, fcfg, seed=seed, meta=meta, **kwargs)
+    """The predictor of the checkpoint's method (default: :func:`default_checkpoint`).
+
+    One per process for the same checkpoint file (unchanged on disk), seed and options:
+    TorchScript never gives back the memory of a trace (about 6 MB per predictor, measured
+    by ``dynamoma soak``), and an agent is built per episode. A predictor keeps no state
+    between calls, so sharing it changes no prediction; :meth:`LearnedPredictor.load`
+    builds a private one."""
+    p = Path(path or default_checkpoint())
+    try:
+        st = p.resolve().stat()
+        key = (str(p.resolve()), st.st_size, st.st_mtime_ns, int(seed), tuple(sorted(kwargs.items())))
+        hash(key)
+    except (OSError, TypeError):  # a missing file fails in load_checkpoint; unhashable options: no sharing
+        key = None
+    if key is not None and key in _LOADED:
+        return _LOADED[key]
+    core, fcfg, meta = load_checkpoint(p)
+    predictor = _BY_METHOD[core.method](core, fcfg, seed=seed, meta=meta, **kwargs)
+    if key is not None:
+        _LOADED[key] = predictor
+    return predictor

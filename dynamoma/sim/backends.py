@@ -8,8 +8,10 @@ and its record is :func:`dynamoma.sim.runner.run_trial`'s, so a trial gives the 
 record on every backend (its seed is in the job; nothing depends on which worker runs it).
 
 - :class:`LocalBackend`: serial with one worker, else a ``forkserver`` process pool.
-  A worker process that dies stops the run (:class:`BrokenProcessPool`); the finished
-  trials are kept and ``--resume`` continues.
+  A worker process that dies (a crash, ``kill -9``, the OOM killer) breaks the pool; the
+  trials that were running then are each retried once alone in a fresh one-worker pool
+  (:data:`LOCAL_TRIAL_RETRIES`) and recorded as failed if that worker dies too; the other
+  trials go on in a fresh pool. Every trial is recorded.
 - :class:`RayBackend`: one Ray task per trial (``ray.remote`` with ``num_cpus=1``); Ray
   reuses its worker processes, each keeping its environments between trials like a local
   worker. A worker that dies (a crash, the OOM killer, a lost node) costs only its
@@ -27,14 +29,16 @@ import multiprocessing
 import os
 import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence
 
 from dynamoma.sim.runner import failed_record, run_trial
 
-__all__ = ["BACKENDS", "RAY_TASK_RETRIES", "BackendError", "BackendUnavailable", "LocalBackend", "RayBackend", "make_backend", "require_ray"]
+__all__ = ["BACKENDS", "LOCAL_TRIAL_RETRIES", "RAY_TASK_RETRIES", "BackendError", "BackendUnavailable", "LocalBackend", "RayBackend", "make_backend", "require_ray"]
 
 BACKENDS = ("local", "ray")
 RAY_TASK_RETRIES = 1  # a trial whose worker died is run once more, then recorded as failed
+LOCAL_TRIAL_RETRIES = 1  # the same on the local backend (the retry runs alone in a fresh pool)
 _RAY_LOCAL_OBJECT_STORE = 256 * 1024**2  # records are small: a locally started Ray needs little shared memory
 
 Job = tuple
@@ -51,12 +55,24 @@ class BackendUnavailable(ImportError):
 
 # ------------------------------------------------------------------ in a worker
 _WORKER_ENVS: dict = {}  # one environment per (scenario, source, cache), kept between trials
+_STARTED = None  # the pool's queue of started job numbers (a local pool's worker)
 
 
-def _init_worker() -> None:
-    """Worker processes leave Ctrl-C to the parent, which terminates them."""
+def _init_worker(started=None) -> None:
+    """Worker processes leave Ctrl-C to the parent, which terminates them; ``started``
+    (a ``SimpleQueue``) gets the number of each job as it starts."""
+    global _STARTED
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.setdefault("MUJOCO_GL", "egl")
+    _STARTED = started
+
+
+def _run_numbered(number: int, job: Job) -> dict[str, Any]:
+    """:func:`run_job` after telling the parent that job ``number`` starts (a synchronous
+    pipe write: it is out before anything can kill this worker mid-trial)."""
+    if _STARTED is not None:
+        _STARTED.put(number)
+    return run_job(job)
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -74,12 +90,13 @@ def _ray_trial(job: Job) -> dict[str, Any]:
 
 # ------------------------------------------------------------------ local
 class LocalBackend:
-    """Serial with ``workers <= 1`` (or one job), else a pool of ``workers`` processes."""
+    """Serial with ``workers <= 1`` (or one job), else a pool of ``workers`` processes.
+    A dead worker costs a retry of the trials it broke, never the run (module docstring)."""
 
     name = "local"
 
-    def __init__(self, workers: int = 1) -> None:
-        self.workers = int(workers)
+    def __init__(self, workers: int = 1, retries: int = LOCAL_TRIAL_RETRIES) -> None:
+        self.workers, self.retries = int(workers), int(retries)
 
     def __enter__(self) -> "LocalBackend":
         return self
@@ -88,32 +105,94 @@ class LocalBackend:
         return None
 
     def run(self, jobs: Sequence[Job], sink: Sink) -> None:
-        """Run ``jobs`` and pass each record to ``sink`` as it finishes. On any exception
+        """Run ``jobs`` and pass each record to ``sink`` as it finishes. A worker that dies
+        breaks the pool: the trials running then are retried alone (``retries`` times), then
+        recorded as failed; the others go on in a fresh pool. On any other exception
         (Ctrl-C included) pending jobs are cancelled and worker processes terminated."""
         jobs = list(jobs)
         if self.workers <= 1 or len(jobs) <= 1:
             for job in jobs:
                 sink(run_job(job))
             return
+        pending = dict(enumerate(jobs))
+        while pending:
+            broken, suspects, progressed = self._pool_run(pending, sink)
+            if broken is None:
+                return
+            if not suspects and not progressed:  # workers die before any trial starts
+                raise broken
+            for number in sorted(suspects):  # one of them killed its worker; the rest were killed with it
+                sink(self._retry_alone(pending.pop(number)))
+
+    @staticmethod
+    def _context():
         # forkserver: workers start from a clean process, not a fork of this one, which may
         # hold torch's thread pool (built agents) -- a forked child then deadlocks in torch.
-        ctx = multiprocessing.get_context("forkserver")
-        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx,
-                                   initializer=_init_worker)
-        futures = []
-        try:
-            futures = [pool.submit(run_job, job) for job in jobs]
-            for fut in as_completed(futures):
-                sink(fut.result())
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            for p in list(getattr(pool, "_processes", {}).values()):  # no public API before 3.14
+        return multiprocessing.get_context("forkserver")
+
+    def _pool_run(self, pending: dict[int, Job], sink: Sink):
+        """Run ``pending`` (job number -> job) in one pool, removing each finished job.
+        Returns ``(None, set(), True)`` when all finished, else the pool's
+        :class:`BrokenProcessPool`, the numbers of the jobs that had started and not
+        finished when it broke, and whether any job finished in this pool."""
+        ctx = self._context()
+        started_queue = ctx.SimpleQueue()
+        started: set[int] = set()
+        broken: BrokenProcessPool | None = None
+        progressed = False
+
+        def drain() -> None:
+            while not started_queue.empty():
+                started.add(started_queue.get())
+
+        with _Pool(min(self.workers, len(pending)), ctx, started_queue) as pool:
+            futures = {pool.submit(_run_numbered, n, job): n for n, job in pending.items()}
+            for fut in as_completed(futures):  # every future completes, broken ones with the error
+                drain()
+                try:
+                    record = fut.result()
+                except BrokenProcessPool as exc:
+                    broken = exc
+                    continue
+                sink(record)
+                del pending[futures[fut]]
+                progressed = True
+        drain()
+        return broken, started & set(pending), progressed
+
+    def _retry_alone(self, job: Job) -> dict[str, Any]:
+        """``job`` in a fresh one-worker pool, up to ``retries`` times; its record, or a
+        failed record if the worker dies every time."""
+        ctx = self._context()
+        for _ in range(self.retries):
+            with _Pool(1, ctx, None) as pool:
+                try:
+                    return pool.submit(run_job, job).result()
+                except BrokenProcessPool:
+                    pass
+        _, scenario, controller, seed, grasp_source, _ = job
+        return failed_record(scenario, controller, seed, grasp_source,
+                             error=f"BrokenProcessPool: the worker process died running this trial "
+                             f"({1 + self.retries} tries)")
+
+
+class _Pool:
+    """A ``ProcessPoolExecutor`` of ``workers`` worker processes that, on any exception
+    in its block (Ctrl-C included), cancels its pending jobs and terminates its workers."""
+
+    def __init__(self, workers: int, ctx, started) -> None:
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                        initargs=(started,))
+
+    def __enter__(self) -> ProcessPoolExecutor:
+        return self.pool
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is not None:
+            for p in list((getattr(self.pool, "_processes", None) or {}).values()):  # no public API before 3.14
                 if p.is_alive():
                     p.terminate()
-            raise
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 # ------------------------------------------------------------------ Ray

@@ -57,6 +57,7 @@ from dynamoma.perception.matching import GraspMatcher
 from dynamoma.perception.objects import benchmark_objects, get_object, load_mesh
 from dynamoma.sim.collision import collision_parts
 from dynamoma.sim.evaluation import EpisodeEvaluator, EpisodeResult, HoldConfig
+from dynamoma.sim.faults import FaultLog, FaultySolver, safe_command
 from dynamoma.sim.metrics import MetricConfig
 from dynamoma.sim.motion import sample_motion
 from dynamoma.sim.scenarios import Scenario, preset
@@ -193,7 +194,12 @@ class DommEnv(gym.Env):
         self.hand = hand
         self.render_mode = render_mode
         self.objects = self._object_list(sc)
-        self.sensing = Sensing(self.robot, sc, grasp_source, self.fusion_config, self.annotations)
+        self.faults = FaultLog(sc)
+        if sc.fault_solver_failure[1] > sc.fault_solver_failure[0]:
+            self.controller.solver = FaultySolver(self.controller.solver,
+                                                  lambda: self.faults.solver_down(self.world.time))
+        self.controller_info = None  # the last step's StepInfo (wall-clock solve times included)
+        self.sensing = Sensing(self.robot, sc, grasp_source, self.fusion_config, self.annotations, self.faults)
         self.evaluator = EpisodeEvaluator(self.robot, metrics, hold)
         self._worlds: dict[str, World] = {}
         self._matchers: dict[str, GraspMatcher] = {}
@@ -297,6 +303,8 @@ class DommEnv(gym.Env):
         self.world = self._world_for(name)
         self.world.reset(self.robot.ready(), self.motion)
         self.controller.reset()
+        self.faults.reset()
+        self.controller_info = None
         self.sensing.reset(self.episode_seed, name)
         self.evaluator.reset(self.matcher(name))
         self.steps = 0
@@ -312,6 +320,11 @@ class DommEnv(gym.Env):
         object is held (HoldSR) or dropped, ``truncated`` at the step limit;
         ``info["result"]`` then holds the :class:`EpisodeResult`. Reward is 0: the metrics
         are the result (training environments add their own reward).
+        ``info["controller"]`` is ``{"status": ..., "hold": ...}``: the QP's status and
+        whether the robot got the hold command (a failed solve, or a non-finite command
+        replaced); the controller's full ``StepInfo`` is :attr:`controller_info`. A fault
+        (:mod:`dynamoma.sim.faults`) never raises out of ``step``: it is counted in
+        ``EpisodeResult.faults``.
         """
         if self.world is None:
             raise RuntimeError("call reset() before step()")
@@ -327,8 +340,12 @@ class DommEnv(gym.Env):
             Targets(tcp=a.tcp_target, tcp_twist=a.tcp_twist, gaze_point=a.gaze_point, base_command=a.base_command),
             dt=sc.control_dt,
         )
+        u = command.u
+        safe = safe_command(u, self.faults)
+        hold = command.hold or safe is not u
+        self.faults.control_step(w.time, hold)
         t1 = time.perf_counter()
-        w.step(command.u, 0.0 if a.close else a.gripper, sc.control_dt)
+        w.step(safe, 0.0 if a.close else a.gripper, sc.control_dt)
         self._timing["controller"] += t1 - t0
         self._timing["physics"] += time.perf_counter() - t1
         self.steps += 1
@@ -340,23 +357,27 @@ class DommEnv(gym.Env):
             timing = {**self._timing, **self.sensing.timing}
             self.result = self.evaluator.result(
                 self.episode_seed, self.object_name, sc.name, sc.episode_steps, self.steps,
-                {k: 1000.0 * v / n for k, v in timing.items()},
+                {k: 1000.0 * v / n for k, v in timing.items()}, dict(self.faults.counts),
             )
+        self.controller_info = info
         out_info = self._info()
-        out_info["controller"] = info
+        # Only what the same seed and action reproduce: the full StepInfo, with its wall
+        # times, is the attribute ``controller_info``.
+        out_info["controller"] = {"status": info.status, "hold": bool(hold)}
         if self.result is not None:
             out_info["result"] = self.result
         return obs, 0.0, terminated, truncated, out_info
 
     def render(self):
-        """Third-person RGB image of the scene (``render_mode="rgb_array"``)."""
-        from dynamoma.sim.render import make_renderer
+        """Third-person RGB image of the scene (``render_mode="rgb_array"``), the hand's
+        shape included."""
+        from dynamoma.sim.render import make_renderer, overview_option
         from dynamoma.sim.scene import OVERVIEW_CAMERA
 
         if self._overview is None or self._overview[0] is not self.world:
             self._overview = (self.world, make_renderer(self.world.model, 640, 480))
         r = self._overview[1]
-        r.update_scene(self.world.data, camera=OVERVIEW_CAMERA)
+        r.update_scene(self.world.data, camera=OVERVIEW_CAMERA, scene_option=overview_option())
         return r.render().copy()
 
     def close(self) -> None:

@@ -50,7 +50,9 @@ class EpisodeResult:
     agent commanded a close; ``gaze`` / ``grasp`` / ``grasp_strict``: the paper's metrics at
     that moment; ``hold``: HoldSR; ``outcome``: one of :data:`OUTCOMES`; ``release_step``:
     the step at which the hand let go (``None`` if it never did); ``pos_error`` (m) /
-    ``rot_error_deg``: tcp to the nearest annotated grasp at the close (NaN without one).
+    ``rot_error_deg``: tcp to the nearest annotated grasp at the close (NaN without one);
+    ``timing_ms``: mean wall time per step by component; ``faults``: the episode's fault
+    and safety events (:data:`dynamoma.sim.faults.FAULT_COUNTS`).
     """
 
     seed: int
@@ -68,6 +70,7 @@ class EpisodeResult:
     pos_error: float
     rot_error_deg: float
     timing_ms: dict[str, float] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
 
 
 class EpisodeEvaluator:
@@ -127,7 +130,7 @@ class EpisodeEvaluator:
         return False
 
     def result(self, seed: int, object_name: str, setting: str, episode_steps: int, steps_run: int,
-               timing_ms: dict[str, float]) -> EpisodeResult:
+               timing_ms: dict[str, float], faults: dict[str, int] | None = None) -> EpisodeResult:
         """The :class:`EpisodeResult` once the episode has ended."""
         outcome = self.outcome
         if outcome is None:
@@ -137,5 +140,5 @@ class EpisodeEvaluator:
             seed=seed, object=object_name, setting=setting,
             steps=self.close_step if closed else episode_steps, closed=closed,
             hold=outcome == "held", outcome=outcome, episode_steps=steps_run, release_step=self.release_step,
-            timing_ms=timing_ms, **self.at_close,
+            timing_ms=timing_ms, faults=dict(faults or {}), **self.at_close,
         )

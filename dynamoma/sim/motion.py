@@ -66,10 +66,18 @@ def _blend_time(dv: float, acceleration: float, jerk: float) -> float:
     return max(MIN_BLEND_TIME, MJ_PEAK_RATE * dv / acceleration, math.sqrt(MJ_PEAK_JERK * dv / jerk))
 
 
-@dataclass(frozen=True)
+def _same_value(a: object, b: object) -> bool:
+    """Exact equality of two field values, numpy arrays included (shape and entries)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and np.array_equal(a, b)
+    return a == b
+
+
+@dataclass(frozen=True, eq=False)
 class ObjectMotion:
     """A sampled object trajectory (world frame). See :func:`sample_motion` for how it
-    is drawn.
+    is drawn. Two motions are equal (``==``) when every field is, arrays exactly: the same
+    seed draws an equal motion.
 
     The nominal path is a straight line ``start + direction * speed * t`` (paper
     settings), a handover profile toward ``meet_point``, or a tabulated DOMM+ path
@@ -105,6 +113,13 @@ class ObjectMotion:
     # Stand-off brake: start (s) and duration (s) of the re-timing ramp.
     brake_start: float = math.inf
     brake_time: float = 0.0
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_same_value(getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self))
+
+    __hash__ = None  # equal by value, mutable arrays inside: not hashable
 
     def path_time(self, t: float | np.ndarray) -> np.ndarray:
         """Time (s) along the nominal path reached at time ``t``: ``t`` itself before the

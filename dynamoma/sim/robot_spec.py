@@ -36,7 +36,8 @@ class ActuatorGains:
     enough (``gripper_kp``) to reach that force 6 mm past the contact, so that it squeezes
     thin and wide objects alike with the set force, as a real parallel gripper does
     (a Robotiq 2F-85 grips with 20-235 N). ``gripper_armature`` is the reflected inertia of
-    each finger's drive.
+    each finger's drive. ``max_following_error`` (rad): how far an arm joint's servo
+    target may run ahead of the measured joint (the drive's following-error bound).
     """
 
     arm_kp: float = 3000.0
@@ -45,6 +46,7 @@ class ActuatorGains:
     gripper_kv: float = 100.0
     gripper_force: float = 60.0  # N per finger
     gripper_armature: float = 0.1
+    max_following_error: float = 0.1
 
 
 def _urdf_for_mujoco(robot: RobotModel) -> str:

@@ -46,6 +46,7 @@ __all__ = [
     "BENCHMARK_SETTINGS",
     "BenchmarkInterrupted",
     "aggregate",
+    "cached_env",
     "default_summary_path",
     "failed_record",
     "format_table",
@@ -87,6 +88,22 @@ def play_episode(scenario: Scenario, controller: str, seed: int, grasp_source: s
     episode's ``EpisodeResult`` as a dict. Raises whatever the episode raises.
     ``env_cache`` (a dict) keeps one environment per (scenario, source, cache) between calls."""
     from dynamoma.agents import make_agent
+
+    env = cached_env(scenario, grasp_source, cache_dir, env_cache)
+    agent = make_agent(controller)  # fresh per trial: no state carried between episodes
+    obs, info = env.reset(seed=int(seed))
+    agent.reset()
+    while True:
+        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        if terminated or truncated:
+            return asdict(info["result"])
+
+
+def cached_env(scenario: Scenario, grasp_source: str = "camera", cache_dir: str | None = None,
+               env_cache: dict | None = None):
+    """The :class:`~dynamoma.sim.env.DommEnv` of ``(scenario, grasp_source, cache_dir)``
+    kept in ``env_cache`` (a dict; built and stored there on first use), or a new one
+    without a cache."""
     from dynamoma.sim.env import DommEnv
 
     key = (scenario, grasp_source, cache_dir)
@@ -95,13 +112,7 @@ def play_episode(scenario: Scenario, controller: str, seed: int, grasp_source: s
         env = DommEnv(scenario, grasp_source=grasp_source, cache_dir=cache_dir)
         if env_cache is not None:
             env_cache[key] = env
-    agent = make_agent(controller)  # fresh per trial: no state carried between episodes
-    obs, info = env.reset(seed=int(seed))
-    agent.reset()
-    while True:
-        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
-        if terminated or truncated:
-            return asdict(info["result"])
+    return env
 
 
 def _record_header(scenario: Scenario, controller: str, seed: int, grasp_source: str) -> dict[str, Any]:
@@ -122,7 +133,7 @@ def _failed_result(scenario: Scenario) -> dict[str, Any]:
     return dict(
         object=None, steps=scenario.episode_steps, closed=False, gaze=False, grasp=False,
         grasp_strict=False, hold=False, outcome="error", episode_steps=0, release_step=None, pos_error=None,
-        rot_error_deg=None, timing_ms={},
+        rot_error_deg=None, timing_ms={}, faults={},
     )
 
 
@@ -401,8 +412,9 @@ def run_benchmark(
 
     ``backend``: where the trials run (:mod:`dynamoma.sim.backends`): ``"local"`` (serial
     with one worker, else ``workers`` processes) or ``"ray"`` (one Ray task per trial on
-    the cluster at ``address``, else on a local Ray instance with ``workers`` CPUs; a
-    trial whose worker died is retried once, then recorded as failed). The records are
+    the cluster at ``address``, else on a local Ray instance with ``workers`` CPUs). On
+    both, a trial whose worker process died is retried once, then recorded as failed,
+    and the other trials go on. The records are
     the same on both, trial by trial. ``ImportError`` (:class:`~dynamoma.sim.backends.BackendUnavailable`)
     for ``"ray"`` without Ray installed.
 

@@ -108,6 +108,11 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "frame_dropout": (0.0, 1.0),
     "min_visible_pixels": (1, 2048 * 2048),
     "detector_period": (1, 50),
+    "fault_blackout": (0.0, 1e5),
+    "fault_empty_grasps": (0.0, 1e5),
+    "fault_detector_error": (0.0, 1e5),
+    "fault_solver_failure": (0.0, 1e5),
+    "fault_object_lost_at": (0.0, 1e5),
     "seed": (0, 2**63 - 1),
 }
 _POSITIVE = {"sway_ramp_time", "blend_acceleration", "blend_jerk", "standoff_deceleration", "control_dt",
@@ -177,6 +182,15 @@ class Scenario:
     mode), ``detector_period`` (control steps from one grasp-detector frame to the next;
     the wrist camera and the object pose are observed every step).
 
+    Injected faults (none by default; see :mod:`dynamoma.sim.faults` and
+    ``docs/reliability.md``): ``[start, end)`` windows in seconds of episode time (an
+    empty window, ``end <= start``, is no fault): ``fault_blackout`` loses every wrist
+    frame, ``fault_empty_grasps`` empties the grasp candidates of every detector frame,
+    ``fault_detector_error`` makes the grasp detector raise, ``fault_solver_failure``
+    makes every QP solve fail (the controller's hold command); ``fault_object_lost_at``
+    (s, 0 = never) is when the object leaves the view for good. ``frame_dropout`` (above)
+    is the random frame loss.
+
     Simulation: ``control_dt`` and ``physics_dt`` (s, the physics step; a control step is
     a whole number of them); ``hold_timeconst`` (s) the stiffness of the hand's weld that
     carries the object (MuJoCo's ``solref`` time constant, at least two physics steps; 0,
@@ -238,6 +252,12 @@ class Scenario:
     frame_dropout: float = 0.0
     min_visible_pixels: int = 20
     detector_period: int = 1
+    # injected faults (dynamoma.sim.faults): [start, end) windows in s, [0, 0] = none
+    fault_blackout: tuple[float, float] = (0.0, 0.0)
+    fault_empty_grasps: tuple[float, float] = (0.0, 0.0)
+    fault_detector_error: tuple[float, float] = (0.0, 0.0)
+    fault_solver_failure: tuple[float, float] = (0.0, 0.0)
+    fault_object_lost_at: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -375,7 +395,10 @@ class Scenario:
 
 #: Fields added after benchmark records were first written, with their defaults (see
 #: :meth:`Scenario.to_dict`).
-_LATER_FIELDS: dict[str, Any] = {"hold_timeconst": 0.0}
+_LATER_FIELDS: dict[str, Any] = {
+    "hold_timeconst": 0.0, "fault_blackout": (0.0, 0.0), "fault_empty_grasps": (0.0, 0.0),
+    "fault_detector_error": (0.0, 0.0), "fault_solver_failure": (0.0, 0.0), "fault_object_lost_at": 0.0,
+}
 
 #: The training simplifications (scenario field overrides, e.g.
 #: ``preset("lateral").replace(**TRAINING_SIMPLIFICATIONS)``): 6 physics steps per control

@@ -12,7 +12,10 @@ The robot sees the object only through its wrist camera, and only while it is vi
   side, with ``scenario.candidate_position_noise`` (m) of position noise.
 
 A whole wrist frame is lost with probability ``scenario.frame_dropout`` (nothing is seen
-that step). The grasp detector (or the annotation proposals) and the fusion run every
+that step). The scenario's injected faults (:mod:`dynamoma.sim.faults`: a blackout, empty
+grasp sets, a detector that raises, the object lost for good) act here; a detector that
+raises, on purpose or not, makes its frame one in which the object is not seen. The grasp
+detector (or the annotation proposals) and the fusion run every
 ``scenario.detector_period`` control steps; in between, the last candidates and fused
 grasps (``g_cur``, ``grasp_features``) are carried rigidly along the observed object pose,
 as a robot would between two frames of a slower detector. While the object is visible its pose is observed with the scenario's pose
@@ -36,6 +39,7 @@ from dynamoma.perception.detector import GraspDetector
 from dynamoma.perception.fusion import FusionConfig, GraspFusion
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.perception.pointcloud import PinholeIntrinsics
+from dynamoma.sim.faults import FaultLog
 from dynamoma.sim.scenarios import Scenario
 from dynamoma.sim.world import World
 
@@ -52,7 +56,8 @@ class Sensing:
 
     ``annotations(name)`` returns the dense annotations of object ``name`` (annotation
     mode only). Randomness (pose noise, candidate noise, dropout, the detector's seeds)
-    comes from the episode seed given to :meth:`reset`.
+    comes from the episode seed given to :meth:`reset`. ``faults`` holds the scenario's
+    injected faults and counts the events (its owner resets it per episode).
     """
 
     def __init__(
@@ -62,8 +67,10 @@ class Sensing:
         grasp_source: str,
         fusion: FusionConfig,
         annotations: Callable[[str], GraspSet],
+        faults: FaultLog | None = None,
     ) -> None:
         self.robot, self.scenario, self.grasp_source = robot, scenario, grasp_source
+        self.faults = faults or FaultLog(scenario)
         self.fusion_config = fusion
         self._annotations = annotations
         cam = robot.camera
@@ -91,7 +98,12 @@ class Sensing:
         q = world.q()
         T_cam = robot.pose(robot.frames.camera, q)
         T_tcp = robot.pose(robot.frames.tcp)
+        faults, t = self.faults, world.time
         frame_ok = not (sc.frame_dropout > 0 and self._rng.random() < sc.frame_dropout)
+        if not frame_ok:
+            faults.count("frames_dropped")
+        elif faults.blackout(t):
+            frame_ok = False
         detect = self._step % sc.detector_period == 0
         self._step += 1
         extra: dict[str, np.ndarray] = {}
@@ -99,6 +111,13 @@ class Sensing:
             grasps, visible, extra = self._camera(world, T_cam, frame_ok, detect)
         else:
             grasps, visible = self._annotation_candidates(world, T_cam, frame_ok, detect)
+        if visible and faults.object_lost(t):
+            faults.count("object_lost_frames")
+            grasps, visible = GraspSet.empty(), False
+            if "mask" in extra:
+                extra["mask"] = np.zeros_like(extra["mask"])
+        if visible and detect and faults.empty_grasps(t):
+            grasps = GraspSet.empty()
         if visible:
             T_true = world.object_pose()
             R = so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3), check=False) @ T_true[:3, :3]
@@ -182,7 +201,11 @@ class Sensing:
         visible = int(mask.sum()) >= sc.min_visible_pixels
         grasps = GraspSet.empty()
         if visible and detect:
-            grasps = self._detector.detect_depth(frame.depth, self.intrinsics, mask, T_world_camera=T_cam)
+            grasps = self._guarded(
+                lambda: self._detector.detect_depth(frame.depth, self.intrinsics, mask, T_world_camera=T_cam),
+                world.time)
+            if grasps is None:
+                grasps, visible = GraspSet.empty(), False
         self.timing["render"] += t1 - t0
         self.timing["perception"] += time.perf_counter() - t1
         return grasps, visible, {"depth": frame.depth, "mask": mask.astype(np.int8)}
@@ -200,13 +223,31 @@ class Sensing:
             self.timing["perception"] += time.perf_counter() - t0
             return GraspSet.empty(), visible
         T_obj = world.object_pose()
+        grasps = self._guarded(lambda: self._propose(ann, T_obj, T_cam), world.time)
+        self.timing["perception"] += time.perf_counter() - t0
+        if grasps is None:
+            return GraspSet.empty(), False
+        return grasps, visible
+
+    def _propose(self, ann: GraspSet, T_obj: np.ndarray, T_cam: np.ndarray) -> GraspSet:
+        """Annotation mode's detector: the best-ranked annotated grasps (world), with noise."""
         idx = self._proposals(ann).best(T_obj, T_cam[:3, 3])
         if idx is None:  # a tie the shortcut cannot order as the full sort does
             idx = _rank_annotations(ann.transforms, ann.scores, T_obj, T_cam[:3, 3])
         T = T_obj @ ann.transforms[idx]
         T[:, :3, 3] += self._rng.normal(0.0, self.scenario.candidate_position_noise, (len(idx), 3))
-        self.timing["perception"] += time.perf_counter() - t0
-        return GraspSet(T, ann.scores[idx], ann.widths[idx]), visible
+        return GraspSet(T, ann.scores[idx], ann.widths[idx])
+
+    def _guarded(self, detect: Callable[[], GraspSet], t: float) -> GraspSet | None:
+        """``detect()``'s grasps, or ``None`` when it raises (an injected fault at ``t``,
+        or a real error): the frame then counts as one in which nothing is seen, and the
+        error is counted (``detector_errors``), never raised into the control loop."""
+        try:
+            self.faults.check_detector(t)
+            return detect()
+        except Exception:
+            self.faults.sensing_error()
+            return None
 
     def _in_view(self, T_cam: np.ndarray, points: np.ndarray) -> bool:
         """Annotation mode's visibility test: ``gaze_success(T_cam, points, camera,

@@ -22,6 +22,16 @@ a finger, or forced between open fingers past their stops, is no grip). From the
 the object moves under physics and contacts alone; a gripper that bumps the object before
 that is resisted by the hand, as a person holding it would. :meth:`World.release_object`
 lets go by hand (tests, scripted drops).
+
+What a viewer sees of the hand is a separate, visual-only body (:data:`HAND_SHAPE_BODY`):
+an open palm under the object with its fingers toward the robot, a thumb, a forearm and a
+sleeve, drawn from capsules and boxes. It follows the hand's pose (placed under the
+object's lowest point, the forearm pointing away from the robot's base) while the object
+is held, then retreats away from the robot. Its geoms collide with nothing
+(``contype = conaffinity = 0``), have no mass, and lie in geom group
+:data:`HAND_SHAPE_GROUP`, which the wrist camera (depth, mask and RGB) does not see:
+the perception pipeline, the physics and the metrics are the same as without it. Only the
+third-person view draws it (:func:`dynamoma.sim.render.overview_option`).
 """
 
 from __future__ import annotations
@@ -41,7 +51,10 @@ from dynamoma.sim.depth import RayCastCamera, housing_body
 from dynamoma.sim.robot_spec import BASE_JOINTS, CAMERA_NAME, ActuatorGains, set_configuration
 from dynamoma.sim.scene import build_scene
 
-__all__ = ["World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "DEPTH_METHODS", "COLLISION_GROUP"]
+__all__ = [
+    "World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "HAND_SHAPE_BODY", "HAND_SHAPE_GROUP",
+    "DEPTH_METHODS", "COLLISION_GROUP",
+]
 
 #: Name of the target object's body (its frame is the mesh file's frame).
 OBJECT_BODY = "object"
@@ -49,6 +62,18 @@ OBJECT_BODY = "object"
 HAND_BODY = "hand"
 #: Geom group of the object's collision parts: not drawn, not seen by the wrist camera.
 COLLISION_GROUP = 3
+#: Name of the visual-only mocap body that shows the hand (see the module docstring).
+HAND_SHAPE_BODY = "hand_shape"
+#: Geom group of the hand's shape: drawn by the third-person view only, never seen by the
+#: wrist camera (which sees groups 0-2, see :data:`dynamoma.sim.depth.DEFAULT_GEOMGROUP`).
+HAND_SHAPE_GROUP = 4
+#: Colours of the hand's shape (RGBA): skin and sleeve.
+SKIN_RGBA = (0.88, 0.69, 0.56, 1.0)
+SLEEVE_RGBA = (0.22, 0.33, 0.52, 1.0)
+#: After the release the hand's shape retreats at this speed (m/s) for this distance (m),
+#: away from the robot and a little down.
+HAND_RETREAT_SPEED = 0.5
+HAND_RETREAT_DISTANCE = 0.45
 #: How :meth:`World.render_wrist` can make depth and mask (see there).
 DEPTH_METHODS = ("raycast", "egl")
 
@@ -59,6 +84,31 @@ def _as_slice(indices) -> slice | list[int]:
     if idx and idx == list(range(idx[0], idx[0] + len(idx))):
         return slice(idx[0], idx[0] + len(idx))
     return idx
+
+
+def _add_hand_shape(spec: mujoco.MjSpec) -> None:
+    """The hand's visual-only body: its frame is the palm's top centre, x pointing away
+    from the robot (toward the person), z up; fingers toward -x, the forearm toward +x."""
+    body = spec.worldbody.add_body(name=HAND_SHAPE_BODY, mocap=True, pos=[3.0, 0.0, 0.0])
+    common = dict(contype=0, conaffinity=0, group=HAND_SHAPE_GROUP, density=0.0)
+    skin = dict(rgba=list(SKIN_RGBA), **common)
+    cap = mujoco.mjtGeom.mjGEOM_CAPSULE
+    body.add_geom(name="hand_palm", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.048, 0.043, 0.011],
+                  pos=[0.0, 0.0, -0.011], **skin)
+    curl = math.radians(25.0)
+    for i, (y, length) in enumerate(((-0.030, 0.040), (-0.010, 0.050), (0.010, 0.048), (0.030, 0.042))):
+        x0, z0 = -0.044, -0.009
+        body.add_geom(name=f"hand_finger{i}", type=cap, size=[0.0085, 0, 0],
+                      fromto=[x0, y, z0, x0 - length * math.cos(curl), y, z0 + length * math.sin(curl)], **skin)
+    body.add_geom(name="hand_thumb", type=cap, size=[0.0100, 0, 0],
+                  fromto=[0.005, 0.040, -0.012, -0.030, 0.066, 0.010], **skin)
+    down = math.radians(25.0)
+    wrist = np.array([0.046, 0.0, -0.015])
+    elbow = wrist + 0.24 * np.array([math.cos(down), 0.0, -math.sin(down)])
+    cuff = wrist + 0.16 * np.array([math.cos(down), 0.0, -math.sin(down)])
+    body.add_geom(name="hand_forearm", type=cap, size=[0.031, 0, 0], fromto=[*wrist, *elbow], **skin)
+    body.add_geom(name="hand_sleeve", type=cap, size=[0.043, 0, 0],
+                  fromto=[*cuff, *(elbow + 0.20 * (elbow - wrist) / 0.24)], rgba=list(SLEEVE_RGBA), **common)
 
 
 @dataclass(frozen=True)
@@ -144,6 +194,7 @@ class World:
             self._T_center_mesh[:3, 3] = -np.asarray(object_center, float)
         spec = build_scene(robot, gains)
         self._kv_over_kp = gains.arm_kv / gains.arm_kp
+        self.gains = gains
         spec.option.timestep = physics_dt
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.impratio = hand.impratio
@@ -188,6 +239,7 @@ class World:
         # anchor, relative position, relative quaternion (wxyz), torque scale: the object's
         # frame coincides with the hand's.
         hold.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0], float)
+        _add_hand_shape(spec)
         self.hand = hand
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
@@ -203,6 +255,16 @@ class World:
         self._obj_geom = m.geom("object_geom").id
         self._hand_mocap = m.body_mocapid[m.body(HAND_BODY).id]
         self._hold_eq = m.equality("hand_hold").id
+        self._shape_mocap = m.body_mocapid[m.body(HAND_SHAPE_BODY).id]
+        # A fixed subset of the object's vertices in its body (mesh) frame: where the
+        # palm of the hand's shape goes (under the lowest of them).
+        g = self._obj_geom
+        mid = m.geom_dataid[g]
+        V = m.mesh_vert[m.mesh_vertadr[mid] : m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+        R_geom = np.empty(9)
+        mujoco.mju_quat2Mat(R_geom, m.geom_quat[g])
+        self._shape_vertices = V[:: max(1, len(V) // 200)] @ R_geom.reshape(3, 3).T + m.geom_pos[g]
+        self._shape_release_pose: tuple[np.ndarray, np.ndarray] | None = None
         self._finger_bodies = tuple(m.body(b).id for b in ("left_finger", "right_finger"))
         self._finger_joints = tuple(m.joint(j).id for j in robot.gripper_joints)
         self._cam = m.camera(CAMERA_NAME).id
@@ -245,6 +307,8 @@ class World:
         self.time = 0.0
         self._place_object(0.0)
         self._move_hand(0.0)
+        self._shape_release_pose = None
+        self._place_hand_shape()
         mujoco.mj_forward(self.model, self.data)
 
     def q(self) -> np.ndarray:
@@ -378,7 +442,14 @@ class World:
             raise ValueError(f"dt = {dt} s is not a whole number of physics steps of {h} s")
         robot, data = self.robot, self.data
         arm_start = self._arm_target
-        self._arm_target = np.clip(self._arm_target + u[2:] * dt, robot.arm_lower, robot.arm_upper)
+        # The servo target follows the commanded velocities but stays within
+        # max_following_error of the measured joints, as a real arm's drive does (it
+        # would stop on a larger error): an arm blocked by a contact does not wind its
+        # target up and push ever harder.
+        q_arm = self.data.qpos[self._q_qadr[3:]]
+        e = self.gains.max_following_error
+        self._arm_target = np.clip(np.clip(self._arm_target + u[2:] * dt, q_arm - e, q_arm + e),
+                                   robot.arm_lower, robot.arm_upper)
         # Velocity feed-forward: with ctrl = target + (kv / kp) qd_cmd the servo force is
         # kp (target - q) + kv (qd_cmd - qd), which tracks a ramp without lag.
         k1 = np.arange(1, n + 1, dtype=float)[:, None]  # sub-step k + 1
@@ -403,6 +474,7 @@ class World:
             self.time += h
         self._q_base = base_q[-1].copy()
         qpos[bq_i] = self._q_base
+        self._place_hand_shape()
         mujoco.mj_forward(model, data)
         if self.held:
             self._update_grip()
@@ -462,6 +534,33 @@ class World:
         for k in range(n):
             quat[k] /= math.sqrt(quat[k].dot(quat[k]))
         return pos, quat
+
+    def _place_hand_shape(self) -> None:
+        """Pose the hand's visual shape (module docstring): while held, its palm under the
+        object's lowest point as the hand holds it, the forearm pointing away from the
+        robot's base; after the release, from where it was then, away and down at
+        ``HAND_RETREAT_SPEED`` for ``HAND_RETREAT_DISTANCE``."""
+        d, s = self.data, self._shape_mocap
+        if self.held:
+            p = d.mocap_pos[self._hand_mocap]
+            R = np.empty(9)
+            mujoco.mju_quat2Mat(R, d.mocap_quat[self._hand_mocap])
+            z = self._shape_vertices @ R.reshape(3, 3)[2] + p[2]
+            centre = R.reshape(3, 3) @ self.center_in_mesh + p
+            away = centre[:2] - self._q_base[:2]
+            n = math.hypot(away[0], away[1])
+            yaw = math.atan2(away[1], away[0]) if n > 1e-6 else 0.0
+            d.mocap_pos[s] = centre[0], centre[1], float(z.min())
+            d.mocap_quat[s] = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+            self._shape_release_pose = None
+            return
+        if self._shape_release_pose is None:
+            self._shape_release_pose = (d.mocap_pos[s].copy(), d.mocap_quat[s].copy())
+        p0, q0 = self._shape_release_pose
+        dist = min(HAND_RETREAT_SPEED * max(self.time - self.release_time, 0.0), HAND_RETREAT_DISTANCE)
+        yaw = 2.0 * math.atan2(q0[3], q0[0])
+        direction = np.array([math.cos(yaw), math.sin(yaw), -0.5]) / math.sqrt(1.25)
+        d.mocap_pos[s] = p0 + dist * direction
 
     def _mesh_pose(self, t: float) -> np.ndarray:
         return self.motion.pose(t) @ self._T_center_mesh

@@ -97,7 +97,7 @@ def test_a_failure_and_the_solver_reset_are_deterministic(robot):
         assert np.array_equal(other, us)
 
 
-def test_floor_rows_give_way_to_the_acceleration_limit_in_the_documented_order(robot):
+def test_floor_rows_give_way_to_the_acceleration_limit_in_the_documented_order(robot, assert_accelerations_hold):
     """A target that jumps below the floor while the acceleration limit holds the arm
     back: where the two conflict, the floor rows are made soft (``relaxed``), the
     acceleration limit holds, and the step is solved."""
@@ -115,7 +115,7 @@ def test_floor_rows_give_way_to_the_acceleration_limit_in_the_documented_order(r
         cmd, info = ctrl.step(q, Targets(tcp=far if (k // 60) % 2 == 0 else low), DT)
         assert info.ok, (k, info.status)
         relaxed.update(info.relaxed)
-        assert np.all(np.abs(cmd.u - prev) <= a * DT + 1e-9)
+        assert_accelerations_hold(cmd.u, prev, a, DT, info, k)
         prev = cmd.u
         q = robot.integrate(q, cmd.u, DT)
     assert relaxed <= {"floor"}

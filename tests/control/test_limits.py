@@ -110,7 +110,7 @@ def test_starting_at_or_outside_a_limit_stays_feasible_and_comes_back(robot, off
     assert inside
 
 
-def test_acceleration_limits_hold(robot):
+def test_acceleration_limits_hold(robot, assert_accelerations_hold):
     cfg = ControllerConfig.from_dict({"limits": {"arm_acceleration": 4.0, "base_acceleration": (1.0, 2.0)}})
     ctrl = WholeBodyController(robot, cfg)
     q = robot.ready()
@@ -121,7 +121,7 @@ def test_acceleration_limits_hold(robot):
         T = targets["10_m_away"] if (k // 60) % 2 == 0 else targets["behind_and_below_the_floor"]  # jumps
         cmd, info = ctrl.step(q, Targets(tcp=T), DT)
         check_command(robot, q, cmd, info)
-        assert np.all(np.abs(cmd.u - prev) <= a * DT + 1e-9), (k, np.abs(cmd.u - prev) / DT)
+        assert_accelerations_hold(cmd.u, prev, a, DT, info, k)
         prev = cmd.u
         q = robot.integrate(q, cmd.u, DT)
 

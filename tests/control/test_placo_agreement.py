@@ -27,6 +27,7 @@ def ours(robot, orientation_weight):
             "posture": {"weight": 0.0},
             "limits": {"lock_base": True},
             "regularization": {"arm": REG, "arm_far": REG, "damping": 0.0},
+            "clearance": None,  # placo has no self-clearance rows
         }
     )
     return WholeBodyController(robot, cfg)
@@ -58,6 +59,8 @@ def test_single_step_agrees_with_placo(robot, placo_fixed, orientation_weight, s
     for _ in range(5):
         q = robot.ready()
         q[robot.arm_slice] += rng.uniform(-0.4, 0.4, robot.n_arm)
+        # Well inside the joint limits, where neither QP's position limits act.
+        q[robot.arm_slice] = np.clip(q[robot.arm_slice], robot.arm_lower + 0.15, robot.arm_upper - 0.15)
         T = robot.pose(robot.frames.tcp, q)
         T[:3, 3] += scale * rng.uniform(-0.03, 0.03, 3)
         # Rotations up to 0.015 rad: our orientation Jacobian has the exact Jlog3 factor,

@@ -93,7 +93,9 @@ def test_controller_with_smoothing_commands_smoother_motion(robot):
     T0 = robot.pose(robot.frames.tcp, q0)
     T1 = T0.copy()
     T1[:3, 3] += [0.25, 0.15, -0.1]
-    T1[:3, :3] = so3_exp(np.array([0.0, 0.3, 0.4])) @ T0[:3, :3]
+    # A turn that stays clear of the joint limits (at a limit the position bound stops
+    # the joint within a step, smoothing or not).
+    T1[:3, :3] = so3_exp(np.array([0.0, -0.3, 0.4])) @ T0[:3, :3]
     results = {}
     for smoothing in (None, {}):
         ctrl = WholeBodyController(robot, ControllerConfig.from_dict({"smoothing": smoothing}))
@@ -104,7 +106,7 @@ def test_controller_with_smoothing_commands_smoother_motion(robot):
             q = robot.integrate(q, cmd.u, DT)
         results[smoothing is not None] = (np.abs(np.diff(us, axis=0)).max() / DT, info.errors)
     (acc_raw, err_raw), (acc_smooth, err_smooth) = results[False], results[True]
-    assert acc_smooth < 0.4 * acc_raw  # the jump no longer reaches the joints as a step (measured 0.26)
+    assert acc_smooth < 0.4 * acc_raw  # the jump no longer reaches the joints as a step (measured 0.22)
     for err in (err_raw, err_smooth):  # both get there
         assert err["tcp_position"] < 1e-3 and err["tcp_orientation"] < np.radians(0.5)
 

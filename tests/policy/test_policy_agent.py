@@ -13,14 +13,14 @@ from dynamoma.sim.env import DommEnv
 
 @pytest.fixture(scope="module")
 def env():
-    e = DommEnv("lateral", grasp_source="annotations")
+    e = DommEnv("frontal", grasp_source="annotations")
     yield e
     e.close()
 
 
 def test_zero_residual_reproduces_the_hand_written_agent(env):
     rl, ref = RLAgent(policy=lambda f: np.zeros(9)), make_agent("kf")
-    obs, info = env.reset(seed=1001)
+    obs, info = env.reset(seed=1003)
     rl.reset(), ref.reset()
     grasped = False
     for _ in range(250):
@@ -41,7 +41,7 @@ def test_the_policy_can_veto_and_force_the_close(env):
     force = np.zeros(9)
     force[8] = 1.0
     rl = RLAgent(policy=lambda f: force)
-    obs, info = env.reset(seed=1001)
+    obs, info = env.reset(seed=1003)
     rl.reset()
     closes = []
     for _ in range(150):

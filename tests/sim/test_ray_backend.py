@@ -20,6 +20,7 @@ from dynamoma.sim.backends import RAY_TASK_RETRIES, make_backend
 from dynamoma.sim.records import load_records, trial_key
 from dynamoma.sim.runner import BenchmarkInterrupted, run_benchmark
 from dynamoma.sim.scenarios import preset
+from stand_in_trials import DieEveryTry, HangOnFirstTry, quick_episode
 
 HAVE_RAY = importlib.util.find_spec("ray") is not None
 needs_ray = pytest.mark.skipif(not HAVE_RAY, reason="Ray is not installed (optional extra: pip install -e '.[cluster]')")
@@ -31,63 +32,6 @@ def _by_trial(records):
     return {trial_key(r): {k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in records}
 
 
-def quick_episode(scenario, controller, seed, grasp_source, cache_dir, env_cache):
-    """A stand-in episode with no simulator: the outcome depends on the seed only."""
-    grasp = seed % 2 == 0
-    return dict(object=f"obj{seed % 3}", steps=50 + seed, closed=True, gaze=grasp, grasp=grasp,
-                grasp_strict=False, hold=grasp, outcome="held" if grasp else "missed", episode_steps=60 + seed,
-                release_step=None, pos_error=0.01 * seed, rot_error_deg=1.5 * seed, timing_ms={"controller": 1.0})
-
-
-class Attempts:
-    """Count the tries of each trial in files under ``folder`` (tries run in other processes)."""
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-
-    def note(self, controller, seed) -> int:
-        path = self.folder / f"tries_{controller}_{seed}"
-        with open(path, "a") as f:
-            f.write(f"{os.getpid()}\n")
-        return len(path.read_text().split())
-
-    def pids(self, controller, seed) -> list[int]:
-        path = self.folder / f"tries_{controller}_{seed}"
-        return [int(x) for x in path.read_text().split()] if path.exists() else []
-
-
-class HangOnFirstTry(Attempts):
-    """Trial ``(victim, seed)`` publishes its worker's PID on its first try and hangs (the
-    test kills that process from outside); every other try plays :func:`quick_episode`."""
-
-    def __init__(self, folder: Path, victim: tuple[str, int]) -> None:
-        super().__init__(folder)
-        self.victim = victim
-
-    def __call__(self, scenario, controller, seed, *args):
-        n = self.note(controller, seed)
-        if (controller, seed) == self.victim and n == 1:
-            tmp = self.folder / "victim.pid.tmp"
-            tmp.write_text(str(os.getpid()))
-            tmp.rename(self.folder / "victim.pid")
-            time.sleep(120)
-        return quick_episode(scenario, controller, seed, *args)
-
-
-class DieEveryTry(Attempts):
-    """Trial ``(victim, seed)`` kills its own worker process on every try."""
-
-    def __init__(self, folder: Path, victim: tuple[str, int]) -> None:
-        super().__init__(folder)
-        self.victim = victim
-
-    def __call__(self, scenario, controller, seed, *args):
-        self.note(controller, seed)
-        if (controller, seed) == self.victim:
-            os.kill(os.getpid(), signal.SIGKILL)
-        return quick_episode(scenario, controller, seed, *args)
-
-
 @pytest.fixture(scope="module")
 def ray_cluster():
     """A fresh local Ray instance with two worker CPUs, shut down after this module."""
@@ -97,12 +41,15 @@ def ray_cluster():
         ray.shutdown()
     ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=128 * 1024**2,
              log_to_driver=False)
-    # This module's stand-in episodes are not importable in Ray's workers: send them by value.
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    # The stand-in episodes are not importable in Ray's workers: send them by value.
+    modules = [sys.modules[__name__], sys.modules[quick_episode.__module__]]
+    for m in modules:
+        ray.cloudpickle.register_pickle_by_value(m)
     try:
         yield ray
     finally:
-        ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+        for m in modules:
+            ray.cloudpickle.unregister_pickle_by_value(m)
         ray.shutdown()
 
 

@@ -1,0 +1,78 @@
+"""Self-clearance rows keep the wrist camera off the forearm; the robot's description
+declares the shapes, and bad declarations are refused with the file named."""
+
+import numpy as np
+import pytest
+
+from dynamoma.control import ControllerConfig, SelfClearance, Targets, WholeBodyController
+from dynamoma.control.state import KinematicState
+from dynamoma.kinematics import RobotModel
+from dynamoma.kinematics.robot import SHIPPED_ROBOT, SelfClearanceModel
+
+DT = 0.02
+
+
+def _camera_into_forearm_target(robot):
+    """The tcp pose of a configuration whose camera is inside the forearm (wrist_2 beyond
+    pi/2), reached from the ready posture by turning the wrist."""
+    q = robot.ready()
+    q[robot.arm_slice] = [0.0, -1.2, 1.6, -0.4, 2.4, -1.5708]
+    return q, robot.pose(robot.frames.tcp, q)
+
+
+def _run(robot, config, steps=250):
+    ctrl = WholeBodyController(robot, config)
+    q_bad, T = _camera_into_forearm_target(robot)
+    lim = SelfClearance(robot)
+    q, worst = robot.ready(), np.inf
+    for _ in range(steps):
+        cmd, info = ctrl.step(q, Targets(tcp=T), DT)
+        assert info.ok, info.status
+        q = robot.integrate(q, cmd.u, DT)
+        worst = min(worst, float(lim.clearances(KinematicState(robot, q)).min()))
+    return q, worst, info, lim.clearances(KinematicState(robot, q_bad)).min()
+
+
+def test_the_shipped_robot_declares_the_camera_and_the_forearm(robot):
+    assert robot.clearance.spheres and robot.clearance.capsules
+    assert any(isinstance(lim, SelfClearance) for lim in WholeBodyController(robot).limits)
+    assert not any(isinstance(lim, SelfClearance)
+                   for lim in WholeBodyController(robot, ControllerConfig(clearance=None)).limits)
+    # The ready posture is clear (just); u = 0 satisfies the rows wherever the robot is.
+    lim = SelfClearance(robot)
+    assert lim.clearances(KinematicState(robot, robot.ready())).min() > 0.0
+    q_bad, _ = _camera_into_forearm_target(robot)
+    G, h = lim.inequalities(KinematicState(robot, q_bad), DT, np.zeros(robot.nu))
+    assert np.isfinite(h).any() and (G @ np.zeros(robot.nu) <= h).all()
+
+
+def test_a_target_that_needs_the_camera_in_the_forearm_stops_at_the_forearm(robot):
+    q, worst, info, target_clearance = _run(robot, ControllerConfig())
+    assert target_clearance < -0.03  # the target really asks for the collision
+    assert worst >= -2e-3, worst  # first-order rows, gain 0.5: at the shapes' contact to mm
+    assert any(a.startswith("clearance:") for a in info.active_limits), info.active_limits
+    # Without the rows the same target is tracked into the forearm.
+    _, worst_off, _, _ = _run(robot, ControllerConfig(clearance=None))
+    assert worst_off < -0.03, worst_off
+
+
+def test_bad_clearance_declarations_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="radius"):
+        SelfClearanceModel(spheres=(("camera_optical",),))
+    with pytest.raises(ValueError, match="finite"):
+        SelfClearanceModel(spheres=(("camera_optical", -0.1),))
+    text = SHIPPED_ROBOT.read_text().replace('urdf = "mobile_ur5.urdf"', f'urdf = "{SHIPPED_ROBOT.parent / "mobile_ur5.urdf"}"')
+    bad = tmp_path / "robot.toml"
+    bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["no_such_link", 0.05]]'))
+    with pytest.raises(ValueError, match="no_such_link"):
+        RobotModel.from_config(bad)
+    bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["camera_optical", "big"]]'))
+    with pytest.raises(ValueError, match=str(bad.name)):
+        RobotModel.from_config(bad)
+    # A robot that declares nothing gets no rows, and the limit refuses to be built for it.
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text.split("[clearance]")[0])
+    r = RobotModel.from_config(plain)
+    assert not any(isinstance(lim, SelfClearance) for lim in WholeBodyController(r).limits)
+    with pytest.raises(ValueError, match="at least one sphere"):
+        SelfClearance(r)
