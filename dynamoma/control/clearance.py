@@ -19,6 +19,13 @@ apart than ``activation`` are left out (row 0, ``h = inf``): such a row could bi
 at a closing speed above ``gain * activation / dt`` (1.25 m/s with the defaults), beyond
 what the wrist joints produce (3.2 rad/s at a lever of at most about 0.25 m). On a solver
 failure the rows are made soft with the floor rows (``StepInfo.relaxed`` "floor").
+
+Only the sphere's Jacobian is needed. A joint that moves the sphere and both segment ends
+moves them as one rigid body, which changes no distance (``n`` is along ``p - c``): its
+column is 0. A joint that moves the sphere and not one end contributes, at that end, the
+velocity of a point on the joint's rigid body, ``v_p + w x (x - p)`` from the sphere's own
+column ``(v_p, w)``; the robot's description must hang the capsule upstream of the sphere
+(every joint that moves an end moves the sphere), which is checked.
 """
 
 from __future__ import annotations
@@ -50,6 +57,16 @@ class SelfClearance(Limit):
             robot.frame_id(f)  # unknown names raise with close matches
         self.margin, self.gain, self.activation = float(margin), float(gain), float(activation)
         self.pairs = [(sf, rs, a, b, rc) for sf, rs in model.spheres for a, b, rc in model.capsules]
+        moves = _moving_columns(robot)
+        # Per pair: the u-columns that change its distance, with whether they move each end.
+        self._columns = []
+        for sf, _, a, b, _ in self.pairs:
+            mp, ma, mb = moves(sf), moves(a), moves(b)
+            if np.any((ma | mb) & ~mp):
+                raise ValueError(f"self clearance: the capsule {a}-{b} must hang upstream of the sphere at {sf} "
+                                 "(a joint moves the capsule and not the sphere)")
+            cols = np.flatnonzero(mp & ~(ma & mb))
+            self._columns.append((cols, ma[cols].tolist(), mb[cols].tolist()))
         n = len(self.pairs)
         self._G_far = np.zeros((n, robot.nu))
         self._h_far = np.full(n, np.inf)
@@ -62,30 +79,44 @@ class SelfClearance(Limit):
         return np.array([self._pair(state, *pair)[0] for pair in self.pairs])
 
     def _pair(self, state, sf, rs, a, b, rc):
-        """``(d, s, n)``: clearance, the nearest point's place ``s`` on the segment and the
-        unit vector from it to the sphere's centre (``None`` where they coincide). On
-        Python floats: three-vector arithmetic is cheaper there than in numpy."""
-        px, py, pz = state.translation(sf).tolist()
-        ax, ay, az = state.translation(a).tolist()
-        bx, by, bz = state.translation(b).tolist()
+        """``(d, s, n, p, a, b)``: clearance, the nearest point's place ``s`` on the segment,
+        the unit vector from it to the sphere's centre (``None`` where they coincide) and
+        the three points, as Python floats (cheaper than numpy for three-vectors)."""
+        px, py, pz = P = state.translation(sf).tolist()
+        ax, ay, az = A = state.translation(a).tolist()
+        bx, by, bz = B = state.translation(b).tolist()
         ux, uy, uz = bx - ax, by - ay, bz - az
         L2 = ux * ux + uy * uy + uz * uz
         s = 0.0 if L2 <= 0.0 else min(max(((px - ax) * ux + (py - ay) * uy + (pz - az) * uz) / L2, 0.0), 1.0)
         wx, wy, wz = px - ax - s * ux, py - ay - s * uy, pz - az - s * uz
         dist = math.sqrt(wx * wx + wy * wy + wz * wz)
-        n = None if dist < 1e-9 else np.array([wx / dist, wy / dist, wz / dist])
-        return dist - rs - rc - self.margin, s, n
+        n = None if dist < 1e-9 else (wx / dist, wy / dist, wz / dist)
+        return dist - rs - rc - self.margin, s, n, P, A, B
 
     def inequalities(self, state, dt, previous):
         G = h = None
-        for i, (sf, rs, a, b, rc) in enumerate(self.pairs):
-            d, s, n = self._pair(state, sf, rs, a, b, rc)
+        for i, pair in enumerate(self.pairs):
+            d, s, n, P, A, B = self._pair(state, *pair)
             if d > self.activation or n is None:
                 continue  # far apart, or no direction to keep them apart along
             if G is None:
                 G, h = np.zeros_like(self._G_far), np.full(len(self.pairs), np.inf)
-            # -n^T (J_p - (1 - s) J_a - s J_b)
-            G[i] = (1.0 - s) * (n @ state.jacobian(a)[:3]) + s * (n @ state.jacobian(b)[:3]) - n @ state.jacobian(sf)[:3]
+            cols, ma, mb = self._columns[i]
+            J = state.jacobian(pair[0])
+            nx, ny, nz = n
+            row = G[i]
+            for k, (vx, vy, vz, wx, wy, wz), on_a, on_b in zip(cols.tolist(), J[:, cols].T.tolist(), ma, mb):
+                # Relative velocity of the sphere's centre and the segment's point c:
+                # v_p - (1 - s) v_a - s v_b, where an end this joint moves has the velocity
+                # v_p + w x (x - p) and one it does not move has none.
+                rx, ry, rz = vx, vy, vz
+                for f, moved, (qx, qy, qz) in ((1.0 - s, on_a, A), (s, on_b, B)):
+                    if moved and f:
+                        ex, ey, ez = qx - P[0], qy - P[1], qz - P[2]
+                        rx -= f * (vx + wy * ez - wz * ey)
+                        ry -= f * (vy + wz * ex - wx * ez)
+                        rz -= f * (vz + wx * ey - wy * ex)
+                row[k] = -(nx * rx + ny * ry + nz * rz)
             h[i] = self.gain / dt * d if d > 0.0 else 0.0
         if G is None:
             return self._G_far, self._h_far
@@ -93,3 +124,19 @@ class SelfClearance(Limit):
 
     def row_names(self, n_rows: int) -> list[str]:
         return list(self._names)
+
+
+def _moving_columns(robot):
+    """``moves(frame)``: a boolean array over the u-columns ``[v, omega, arm...]``, true
+    where the column's joint moves the frame (the base moves every frame)."""
+    model = robot.model
+    arm = [model.getJointId(j) for j in robot.arm_joints]
+
+    def moves(frame: str) -> np.ndarray:
+        j, chain = model.frames[robot.frame_id(frame)].parentJoint, set()
+        while j > 0:
+            chain.add(j)
+            j = model.parents[j]
+        return np.array([True, True] + [jid in chain for jid in arm])
+
+    return moves

@@ -76,3 +76,21 @@ def test_bad_clearance_declarations_are_refused(tmp_path):
     assert not any(isinstance(lim, SelfClearance) for lim in WholeBodyController(r).limits)
     with pytest.raises(ValueError, match="at least one sphere"):
         SelfClearance(r)
+
+
+def test_the_rows_are_the_exact_rate_of_the_clearance(robot):
+    # Only the sphere's Jacobian is used (module docstring): the row must still be the
+    # derivative of the clearance, for any command, anywhere.
+    rng = np.random.default_rng(0)
+    lim, everywhere = SelfClearance(robot), SelfClearance(robot, activation=10.0)
+    worst = 0.0
+    for _ in range(100):
+        q = robot.ready()
+        q[:3] = rng.uniform(-1.0, 1.0, 3)
+        q[robot.arm_slice] += rng.uniform(-0.8, 0.8, robot.n_arm)
+        G, _ = everywhere.inequalities(KinematicState(robot, q), DT, np.zeros(robot.nu))
+        u, eps = rng.normal(size=robot.nu), 1e-6
+        d0 = lim.clearances(KinematicState(robot, q))[0]
+        d1 = lim.clearances(KinematicState(robot, robot.integrate(q, u, eps)))[0]
+        worst = max(worst, abs((d1 - d0) / eps + G[0] @ u))
+    assert worst < 1e-5, worst  # measured 5e-8 (finite differences)
