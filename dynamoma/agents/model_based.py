@@ -187,8 +187,9 @@ class GraspAgent:
     closed on nothing: reopen for ``reopen_time`` s and try again. A held object is lifted
     by ``lift_height`` m; if the opening falls below ``empty_opening`` during the lift, or,
     ``lift_check`` s into it, the object is seen more than ``lift_lost_distance`` m further
-    below the tcp than when the lift began (it stayed behind), it was not gripped: reopen. ``lead_fade``: the lead of the
-    anticipation target fades out inside ``d_near`` (see the module docstring).
+    below the tcp than when the lift began (it stayed behind), it was not gripped: reopen.
+    ``lead_fade``: the lead of the anticipation target fades out inside ``d_near`` (see the
+    module docstring).
     """
 
     name = "base"
@@ -244,7 +245,7 @@ class GraspAgent:
         self._phase_since = 0.0
         self._openings: deque[float] = deque(maxlen=4)
         self._lift_target: np.ndarray | None = None
-        self._lift_offset: float | None = None  # tcp height above the object origin, first seen in the lift
+        self._lift_drop: float | None = None  # tcp height above the object origin, first seen in the lift
         self._hold_target: np.ndarray | None = None
         self.last_target: np.ndarray | None = None
         self.last_alpha = 1.0
@@ -378,7 +379,7 @@ class GraspAgent:
                 self._set_phase("lift", t)
                 self._lift_target = T_tcp.copy()
                 self._lift_target[2, 3] += self.lift_height
-                self._lift_offset = None
+                self._lift_drop = None
             return {"tcp_target": target, "tcp_twist": twist, "close": True}
         # Lift: straight up from where the grip was made, base stopped. Fingers that
         # close on nothing, or an object seen staying behind, mean no grip: reopen and
@@ -391,9 +392,9 @@ class GraspAgent:
             # far from the grasp): compare its height below the tcp with the first one
             # seen during the lift.
             drop = T_tcp[2, 3] - T_obj[2, 3]
-            if self._lift_offset is None:
-                self._lift_offset = drop
-            elif t - self._phase_since >= self.lift_check and drop - self._lift_offset > self.lift_lost_distance:
+            if self._lift_drop is None:
+                self._lift_drop = drop
+            elif t - self._phase_since >= self.lift_check and drop - self._lift_drop > self.lift_lost_distance:
                 self._set_phase("reopen", t)
                 return {"tcp_target": T_tcp, "base_command": np.zeros(2), "close": False}
         # Up from where the grip was made, in the tcp's current orientation: a wrist at its

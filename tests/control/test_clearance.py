@@ -69,6 +69,12 @@ def test_bad_clearance_declarations_are_refused(tmp_path):
     bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["camera_optical", "big"]]'))
     with pytest.raises(ValueError, match=str(bad.name)):
         RobotModel.from_config(bad)
+    # A capsule that a joint moves without moving the sphere is refused (the rows use the
+    # sphere's Jacobian alone).
+    bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["forearm_link", 0.05]]')
+                   .replace('[["forearm_link", "wrist_1_link", 0.06]]', '[["camera_optical", "tcp", 0.03]]'))
+    with pytest.raises(ValueError, match="upstream"):
+        SelfClearance(RobotModel.from_config(bad))
     # A robot that declares nothing gets no rows, and the limit refuses to be built for it.
     plain = tmp_path / "plain.toml"
     plain.write_text(text.split("[clearance]")[0])
