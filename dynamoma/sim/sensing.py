@@ -28,6 +28,7 @@ is ``inf``. Nothing in the observation is ground truth.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Callable
 
 import numpy as np
@@ -39,7 +40,7 @@ from dynamoma.perception.detector import GraspDetector
 from dynamoma.perception.fusion import FusionConfig, GraspFusion
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.perception.pointcloud import PinholeIntrinsics
-from dynamoma.sim.faults import FaultLog
+from dynamoma.sim.faults import FaultLog, InjectedFault
 from dynamoma.sim.scenarios import Scenario
 from dynamoma.sim.world import World
 
@@ -245,8 +246,11 @@ class Sensing:
         try:
             self.faults.check_detector(t)
             return detect()
-        except Exception:
+        except Exception as exc:
             self.faults.sensing_error()
+            if not isinstance(exc, InjectedFault):  # a real error: say so (once per place), go on
+                warnings.warn(f"the grasp source raised {exc!r}; the frame counts as unseen", RuntimeWarning,
+                              stacklevel=2)
             return None
 
     def _in_view(self, T_cam: np.ndarray, points: np.ndarray) -> bool:

@@ -115,7 +115,8 @@ def test_a_real_detector_exception_is_a_lost_frame_not_a_crash(monkeypatch):
         raise FloatingPointError("degenerate point cloud")
 
     monkeypatch.setattr(env.sensing, "_propose", broken)
-    result, commands, infos = _play(env)
+    with pytest.warns(RuntimeWarning, match="degenerate point cloud"):  # a real error is said, not hidden
+        result, commands, infos = _play(env)
     env.close()
     assert result.faults["detector_errors"] > 0 and np.isfinite(commands).all()
     assert result.outcome == "no_close"  # nothing was ever seen
