@@ -42,16 +42,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from dynamoma.agents import AGENTS, make_agent  # noqa: E402
 from dynamoma.sim.env import DommEnv  # noqa: E402
+from dynamoma.sim.render import OVERLAY_COLOURS  # noqa: E402
 from dynamoma.sim.runner import wilson_interval  # noqa: E402
 from dynamoma.sim.scenarios import preset  # noqa: E402
 
 MODES = "handover_easy,handover_hard"
-#: Legend line of the video (colours as in dynamoma.sim.render.OVERLAY_COLOURS).
+#: Legend line of the video, in the overlay's own colours.
 LEGEND = [
-    ("predicted grasp trajectories  ", (0.45, 0.65, 1.0)),
-    ("selected  ", (1.0, 0.45, 0.0)),
-    ("g_cur  ", (1.0, 0.9, 0.1)),
-    ("g*  ", (0.95, 0.25, 0.85)),
+    ("predicted grasp trajectories  ", OVERLAY_COLOURS["mode"][:3]),
+    ("selected  ", OVERLAY_COLOURS["selected"][:3]),
+    ("g_cur  ", OVERLAY_COLOURS["g_cur"][:3]),
+    ("g*  ", OVERLAY_COLOURS["g_star"][:3]),
     ("(frames: x y z = red green blue)", (0.85, 0.85, 0.85)),
 ]
 
@@ -280,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error("--seeds must be at least 1")
+    if not args.fps > 0:
+        p.error(f"--fps must be positive, got {args.fps}")
     from dynamoma.sim.render import VideoWriter
 
     out = Path(args.out)

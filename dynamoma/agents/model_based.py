@@ -29,7 +29,8 @@ grasp:
    the grasp when the fingers meet it, not from where it is now.
 5. While the fingers close, keep tracking; once they have stopped, lift if they hold
    something (the opening stayed above ``empty_opening``), else reopen and try again; also
-   reopen if the fingers close on nothing during the lift.
+   reopen if the fingers close on nothing during the lift or the object is seen staying
+   behind. The lift keeps the tcp's current orientation.
 
 None of this imports MuJoCo: the same agents drive a real robot given the same observation.
 """
@@ -54,6 +55,10 @@ from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolatio
 from dynamoma.predict.interface import History
 
 __all__ = ["CloseRule", "ObjectTracker", "GraspAgent", "make_agent", "AGENTS"]
+
+#: s. The period over which a search step's yaw rate turns the tcp target (the DOMM
+#: control period).
+SEARCH_STEP = 0.02
 
 
 class ObjectTracker:
@@ -187,7 +192,8 @@ class GraspAgent:
     closed on nothing: reopen for ``reopen_time`` s and try again. A held object is lifted
     by ``lift_height`` m; if the opening falls below ``empty_opening`` during the lift, or,
     ``lift_check`` s into it, the object is seen more than ``lift_lost_distance`` m further
-    below the tcp than when the lift began (it stayed behind), it was not gripped: reopen.
+    below the tcp than at its first sighting in the lift (it stayed behind), it was not
+    gripped: reopen.
     ``lead_fade``: the lead of the anticipation target fades out inside ``d_near`` (see the
     module docstring).
     """
@@ -228,6 +234,11 @@ class GraspAgent:
         self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance
         self.velocity_filter, self.search_period = velocity_filter, search_period
         self.search_start, self.search_grow, self.search_pitch = search_start, search_grow, search_pitch
+        full = search_rate * search_period / (2 * np.pi) if search_period > 0 else -1.0
+        if not (search_period > 0 and search_grow > 0 and 0 <= search_start <= full):
+            raise ValueError(
+                f"search: need search_period > 0 (got {search_period}), search_grow > 0 (got {search_grow}) and "
+                f"0 <= search_start <= the full amplitude search_rate * search_period / 2 pi (got {search_start})")
         self.lead_fade = lead_fade
         self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
@@ -405,7 +416,8 @@ class GraspAgent:
 
     def _search(self, obs: dict) -> dict:
         """No estimate of the object: sweep the view (it has never been seen) or turn in
-        place toward where it was last seen, the arm in its pose relative to the base."""
+        place toward where it was last seen; the tcp keeps its place relative to the base,
+        its approach axis ahead and pitched up by ``search_pitch``."""
         self._history.clear()
         self.close_rule.reset()
         last = self.tracker.last_seen
@@ -426,13 +438,14 @@ class GraspAgent:
             d = last[:3, 3] - np.r_[q[:2], 0.0]
             bearing = np.arctan2(-s * d[0] + c * d[1], c * d[0] + s * d[1])
             omega = float(np.sign(bearing) * self.search_rate) if abs(bearing) > 0.05 else 0.0
-        Rz = make_transform(so3_exp([0.0, 0.0, omega * 0.02]), np.zeros(3))
+        # The tcp turned with the base by this step's yaw (omega over one control period),
+        # its approach axis ahead, pitched up by search_pitch, fingers closing
+        # horizontally: the wrist camera (above the gripper, tilted toward its axis) then
+        # sees objects carried above the gripper's height as well as below it.
+        Rz = make_transform(so3_exp([0.0, 0.0, omega * SEARCH_STEP]), np.zeros(3))
         base = make_transform(so3_exp([0.0, 0.0, q[2]]), np.r_[q[:2], 0.0])
         target = base @ Rz @ invert_transform(base) @ np.asarray(obs["tcp_pose"], float)
-        # The approach axis ahead, pitched up by search_pitch, fingers closing
-        # horizontally: the wrist camera (above the gripper, tilted toward its axis)
-        # then sees objects carried above the gripper's height as well as below it.
-        c, s = np.cos(q[2] + omega * 0.02), np.sin(q[2] + omega * 0.02)
+        c, s = np.cos(q[2] + omega * SEARCH_STEP), np.sin(q[2] + omega * SEARCH_STEP)
         cp, sp = np.cos(self.search_pitch), np.sin(self.search_pitch)
         z = np.array([c * cp, s * cp, sp])
         y = np.array([-s, c, 0.0])

@@ -8,6 +8,8 @@ actuators, and a site at every frame with a role so tests and metrics can read t
 
 from __future__ import annotations
 
+import math
+
 import re
 from dataclasses import dataclass
 
@@ -47,6 +49,11 @@ class ActuatorGains:
     gripper_force: float = 60.0  # N per finger
     gripper_armature: float = 0.1
     max_following_error: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ActuatorGains.{name} must be a positive finite number, got {value!r}")
 
 
 def _urdf_for_mujoco(robot: RobotModel) -> str:

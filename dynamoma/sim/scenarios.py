@@ -184,7 +184,7 @@ class Scenario:
 
     Injected faults (none by default; see :mod:`dynamoma.sim.faults` and
     ``docs/reliability.md``): ``[start, end)`` windows in seconds of episode time (an
-    empty window, ``end <= start``, is no fault): ``fault_blackout`` loses every wrist
+    empty window, ``end == start``, is no fault; ``end < start`` is an error): ``fault_blackout`` loses every wrist
     frame, ``fault_empty_grasps`` empties the grasp candidates of every detector frame,
     ``fault_detector_error`` makes the grasp detector raise, ``fault_solver_failure``
     makes every QP solve fail (the controller's hold command); ``fault_object_lost_at``

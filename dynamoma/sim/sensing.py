@@ -71,7 +71,7 @@ class Sensing:
         faults: FaultLog | None = None,
     ) -> None:
         self.robot, self.scenario, self.grasp_source = robot, scenario, grasp_source
-        self.faults = faults or FaultLog(scenario)
+        self.faults = FaultLog(scenario) if faults is None else faults
         self.fusion_config = fusion
         self._annotations = annotations
         cam = robot.camera
@@ -205,8 +205,9 @@ class Sensing:
             grasps = self._guarded(
                 lambda: self._detector.detect_depth(frame.depth, self.intrinsics, mask, T_world_camera=T_cam),
                 world.time)
-            if grasps is None:
+            if grasps is None:  # a frame in which nothing is seen, mask included
                 grasps, visible = GraspSet.empty(), False
+                mask = np.zeros_like(mask)
         self.timing["render"] += t1 - t0
         self.timing["perception"] += time.perf_counter() - t1
         return grasps, visible, {"depth": frame.depth, "mask": mask.astype(np.int8)}

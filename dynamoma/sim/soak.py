@@ -91,6 +91,12 @@ class SoakConfig:
             raise ValueError(f"warmup must lie in [0, {share}) (episodes per worker), got {self.warmup}")
         if not (math.isfinite(self.bound_mb) and self.bound_mb > 0):
             raise ValueError(f"bound_mb must be a positive number, got {self.bound_mb}")
+        from dynamoma.agents import AGENTS
+
+        unknown = [c for c in self.controllers if c not in AGENTS]
+        if unknown:  # checked here: in a worker it would only read "worker process died"
+            raise ValueError(f"unknown controller(s) {unknown}; known: {sorted(AGENTS)}")
+        self.scenarios()  # unknown settings and bad overrides raise here, not in a worker
 
     def scenarios(self) -> dict[str, Scenario]:
         """Each setting's preset with this config's overrides."""

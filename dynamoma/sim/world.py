@@ -6,7 +6,9 @@ Actuation, per control step of ``dt`` seconds split into physics sub-steps:
   command ``(v, omega)`` by exact unicycle integration, so the base never slips sideways
   (the controller already keeps ``v``, ``omega`` and wheel speeds within limits);
 * arm: position servos (with gravity compensation of the links) tracking the integral of
-  the commanded joint velocities, clipped to the joint limits;
+  the commanded joint velocities, clipped to the joint limits and to
+  ``ActuatorGains.max_following_error`` of the measured joints (a drive's following-error
+  bound: a blocked joint does not wind its target up);
 * gripper: one force-limited position servo per finger (saturating at the set force a few
   mm past the contact, see :class:`ActuatorGains`); the commanded opening is approached at
   most at ``HandConfig.gripper_speed`` (m/s), as a real gripper closes. Pad contacts are

@@ -44,3 +44,9 @@ def test_a_joint_that_cannot_follow_keeps_its_servo_target_near(robot, tmp_path)
     # Commanded 1 rad of motion per joint; the weak arm followed far less.
     assert np.abs(w.q()[robot.arm_slice] - robot.ready()[robot.arm_slice]).min() < 0.9
     w.close()
+
+
+def test_bad_gains_are_refused():
+    for bad in (dict(max_following_error=-0.1), dict(arm_kp=0.0), dict(gripper_force=float("nan"))):
+        with pytest.raises(ValueError, match="ActuatorGains"):
+            ActuatorGains(**bad)

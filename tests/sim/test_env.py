@@ -150,6 +150,12 @@ def test_every_controller_runs_closed_loop(cache, setting):
         assert np.isfinite(targets).all()
 
 
+def test_bad_search_parameters_are_refused():
+    for bad in (dict(search_grow=0.0), dict(search_period=-1.0), dict(search_start=5.0), dict(search_start=-0.1)):
+        with pytest.raises(ValueError, match="search"):
+            make_agent("kf", **bad)
+
+
 def test_bad_input(cache):
     with pytest.raises(KeyError, match="unknown object"):
         DommEnv(preset("frontal").replace(objects=("no_such_thing",)), cache_dir=cache)
