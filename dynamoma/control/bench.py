@@ -6,7 +6,8 @@ centre direction and a small vertical wander drawn from ``seed``), yawing with t
 that base and arm both move; ``steps`` control steps of 0.02 s from the ready posture.
 Solved by
 
-* ours (default config: DAQP, floor rows on): :class:`~dynamoma.control.WholeBodyController`;
+* ours (default config: DAQP, floor rows and self-clearance rows on):
+  :class:`~dynamoma.control.WholeBodyController`;
 * ours, ProxQP / OSQP: the same with ``solver.name = "proxqp"`` / ``"osqp"``;
 * ours + feed-forward: the default with the target's twist passed as ``Targets.tcp_twist``;
 * ours without the self-clearance rows (``clearance=None``; only when the robot names
@@ -113,13 +114,15 @@ class _Placo:
 
 
 def _contenders(peers: Callable[[], Sequence] | None) -> tuple[list, str | None]:
+    from dynamoma.control.clearance import SelfClearance
+
     runs = [
         _Ours("ours", "auto", False),
         _Ours("ours_proxqp", "proxqp", False),
         _Ours("ours_osqp", "osqp", False),
         _Ours("ours_feedforward", "auto", True),
     ]
-    if any(type(lim).__name__ == "SelfClearance" for lim in runs[0].ctrl.limits):
+    if any(isinstance(lim, SelfClearance) for lim in runs[0].ctrl.limits):
         # What the self-clearance rows cost (the only rows that change at every step here).
         runs.append(_Ours("ours_no_clearance", "auto", False, clearance=None))
     note = None
@@ -252,8 +255,9 @@ def run_benchmark(steps: int = 2000, seed: int = 0, repeats: int = 3, peers: Cal
     out["differences_from_placo"] = [
         "ours: 8 variables (v, omega, 6 arm velocities), no-slip by construction; placo: 6 floating-base + 2 wheel + "
         "6 arm (+2 masked finger) variables with hard wheel (no-slip) and no-pitch equalities",
-        "ours adds a posture task, base/arm regularisation blend, tcp speed caps, floor rows and base v/omega and "
-        "wheel-speed limits; placo limits the wheel joints' speed only (no v/omega limit)",
+        "ours adds a posture task, base/arm regularisation blend, tcp speed caps, floor rows and self-clearance "
+        "rows (both on by default), base v/omega and wheel-speed limits; placo limits the wheel joints' speed "
+        "only (no v/omega limit)",
         "ours is assembled in Python/numpy around pinocchio + DAQP; placo is one C++ call (eiquadprog)",
     ]
     if peers:

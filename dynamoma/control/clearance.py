@@ -49,12 +49,14 @@ class SelfClearance(Limit):
         model = robot.clearance
         if not model.spheres or not model.capsules:
             raise ValueError("SelfClearance needs at least one sphere and one capsule in robot.clearance")
+        # The frame names were checked by the robot model (RobotModel refuses unknown ones);
+        # margin, gain and activation are checked here too: SelfClearance may be built
+        # without a ClearanceConfig.
         if not 0.0 < gain <= 1.0:
-            raise ValueError(f"SelfClearance gain must be in (0, 1], got {gain}")
-        if not (math.isfinite(margin) and margin >= 0 and math.isfinite(activation) and activation >= 0):
-            raise ValueError("SelfClearance margin and activation must be finite and >= 0")
-        for f in {s[0] for s in model.spheres} | {f for c in model.capsules for f in c[:2]}:
-            robot.frame_id(f)  # unknown names raise with close matches
+            raise ValueError(f"SelfClearance gain must be in (0, 1], got {gain!r}")
+        for what, val in (("margin", margin), ("activation", activation)):
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"SelfClearance {what} must be finite and >= 0, got {val!r}")
         self.margin, self.gain, self.activation = float(margin), float(gain), float(activation)
         self.pairs = [(sf, rs, a, b, rc) for sf, rs in model.spheres for a, b, rc in model.capsules]
         moves = _moving_columns(robot)

@@ -299,7 +299,7 @@ class ClearanceConfig:
         _check_nonneg(self, "margin", "activation")
         _check_gain(self)
         if self.gain == 0:
-            raise ValueError("ClearanceConfig.gain must be in (0, 1]")
+            raise ValueError(f"ClearanceConfig.gain must be in (0, 1], got {self.gain!r}")
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ sideways in its own frame, by construction. Each step solves::
 
     min_u  sum_i ||W_i (J_i u - r_i)||^2 + sum_j rho_j u_j^2 + mu ||u||^2
     s.t.   lower <= u <= upper          (joint position / velocity, base, acceleration)
-           G u <= h                     (wheel speeds, floor clearance, user rows)
+           G u <= h                     (wheel speeds, floor clearance, self-clearance, user rows)
 
 with ``r_i = -gain_i e_i / dt (+ feed-forward)`` (see :mod:`dynamoma.control.tasks`) and
 ``rho`` the base/arm split of :class:`~dynamoma.control.config.RegularizationConfig`.
@@ -14,8 +14,8 @@ A solver failure returns ``status != "solved"`` and the hold command (all zeros)
 input (NaN target, wrong shape, unknown name) raises ``ValueError`` before solving.
 
 The per-step path validates ``q`` and the targets once, reuses preallocated buffers and
-computes the diagnostics that nobody may read (``StepInfo.errors`` and
-``StepInfo.active_limits``) only when they are first read.
+computes the diagnostics that nobody may read (``StepInfo.errors``,
+``StepInfo.active_limits`` and ``StepInfo.correction``) only when they are first read.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from dynamoma.control.checks import all_finite, is_rotation
 from dynamoma.control.config import ControllerConfig
 from dynamoma.control.clearance import SelfClearance
 from dynamoma.control.limits import (
@@ -48,37 +49,11 @@ __all__ = ["Targets", "Command", "StepInfo", "WholeBodyController"]
 _ACTIVE_TOL = 1e-7
 
 
-def _all_finite(a: np.ndarray) -> bool:
-    """No NaN or inf in the float vector ``a``. A sum of squares is NaN or inf whenever an
-    entry is (no cancellation); only when it overflows are the entries looked at one by one."""
-    return math.isfinite(a @ a) or bool(np.isfinite(a).all())
-
-
-def _is_rotation(r0: list[float], r1: list[float], r2: list[float]) -> bool:
-    """Whether the 3x3 block of the rows ``r0, r1, r2`` (lists of at least 3 floats) is a
-    rotation: ``|R^T R - I| <= 1e-6`` entrywise and ``det R >= 0`` (Python floats: nine
-    numbers cost less than numpy's calls)."""
-    a, b, c = r0[0], r0[1], r0[2]
-    d, e, f = r1[0], r1[1], r1[2]
-    g, h, i = r2[0], r2[1], r2[2]
-    tol = 1e-6
-    if not (
-        abs(a * a + d * d + g * g - 1.0) <= tol
-        and abs(b * b + e * e + h * h - 1.0) <= tol
-        and abs(c * c + f * f + i * i - 1.0) <= tol
-        and abs(a * b + d * e + g * h) <= tol
-        and abs(a * c + d * f + g * i) <= tol
-        and abs(b * c + e * f + h * i) <= tol
-    ):
-        return False
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) >= 0
-
-
 def _vec(x: Any, n: int, what: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"{what} must have shape ({n},), got {a.shape}")
-    if not _all_finite(a):
+    if not all_finite(a):
         raise ValueError(f"{what} contains NaN or inf: {a}")
     return a
 
@@ -163,9 +138,9 @@ class StepInfo:
       ``TcpTaskConfig.stall_steps`` steps in a row although the tcp is not there (limits,
       floor or reach stop it); ``errors["tcp_position"]`` / ``["tcp_orientation"]`` are
       what remains. ``stalled_steps`` counts those steps.
-    * ``relaxed``: limits left out to get a solution, in the documented order
-      (``"acceleration"``, then ``"floor"``: the floor and self-clearance rows made
-      soft); empty normally.
+    * ``relaxed``: limits relaxed to get a solution, in the documented order
+      (``"floor"``: the floor and self-clearance rows made soft, then ``"acceleration"``:
+      the acceleration limit left out as well); empty normally.
     * ``retried``: the solver's warm-started solve failed and a cold solve succeeded.
     """
 
@@ -209,19 +184,6 @@ def _lazy(name: str) -> property:
 StepInfo.errors = _lazy("errors")  # type: ignore[assignment]
 StepInfo.active_limits = _lazy("active_limits")  # type: ignore[assignment]
 StepInfo.correction = _lazy("correction")  # type: ignore[assignment]
-
-
-def _step_info(status, solver, errors, active_limits, solve_time, iterations, base_blend, flipped, correction,
-               tcp_target, unreachable, stalled_steps, relaxed, retried) -> StepInfo:
-    """A :class:`StepInfo` made with one dict update (the per-step path; the same object
-    as the dataclass constructor makes, ``step_time`` 0)."""
-    info = object.__new__(StepInfo)
-    info.__dict__.update(
-        status=status, solver=solver, _lazy_errors=errors, _lazy_active_limits=active_limits, solve_time=solve_time,
-        step_time=0.0, iterations=iterations, base_blend=base_blend, flipped=flipped, _lazy_correction=correction,
-        tcp_target=tcp_target, unreachable=unreachable, stalled_steps=stalled_steps, relaxed=relaxed, retried=retried,
-    )
-    return info
 
 
 def _correction_thunk(x: np.ndarray, xc: np.ndarray) -> Callable[[], float]:
@@ -276,11 +238,14 @@ class WholeBodyController:
         w_max = b.omega_max if lim.omega_max is None else lim.omega_max
         if lim.lock_base:
             v_max = w_max = 0.0
+        # The wheel matrix, also as four floats (wheel speeds of the command).
+        self._wheel_matrix = b.wheel_matrix()
+        self._wheel_mat = tuple(self._wheel_matrix.ravel().tolist())
         limits: list[Limit] = [
             ArmPositionLimit(robot, lim.position_gain, lim.position_margin, vscale),
             ArmVelocityLimit(robot, vscale),
             BaseVelocityLimit(nu, v_max, w_max),
-            WheelSpeedLimit(nu, b.wheel_matrix(), b.wheel_speed_max if lim.wheel_speed_max is None else lim.wheel_speed_max),
+            WheelSpeedLimit(nu, self._wheel_matrix, b.wheel_speed_max if lim.wheel_speed_max is None else lim.wheel_speed_max),
         ]
         if lim.arm_acceleration is not None or lim.base_acceleration is not None:
             limits.append(AccelerationLimit(nu, lim.base_acceleration, lim.arm_acceleration))
@@ -288,7 +253,14 @@ class WholeBodyController:
             fl = cfg.floor
             frames = fl.frames or FloorClearance.default_frames(robot)
             limits.append(FloorClearance(robot, frames, fl.margin, fl.gain, fl.height, fl.activation, self.tcp_frame))
-        if cfg.clearance is not None and robot.clearance.spheres and robot.clearance.capsules:
+        spheres, capsules = robot.clearance.spheres, robot.clearance.capsules
+        if cfg.clearance is not None and bool(spheres) != bool(capsules):
+            have, lack = ("spheres", "capsules") if spheres else ("capsules", "spheres")
+            raise ValueError(
+                f"the robot's [clearance] names {have} but no {lack}: self-clearance rows need both "
+                "(declare both, or neither; ControllerConfig(clearance=None) switches the rows off)"
+            )
+        if cfg.clearance is not None and spheres:
             cl = cfg.clearance
             limits.append(SelfClearance(robot, cl.margin, cl.gain, cl.activation))
         self._limits = limits
@@ -316,8 +288,6 @@ class WholeBodyController:
             )
         self._prev = np.zeros(nu)
         self._stalled = 0
-        self._wheel_matrix = b.wheel_matrix()
-        self._wheel_mat = tuple(float(x) for x in self._wheel_matrix.ravel())
         # Preallocated per-step buffers and index sets.
         self._layout = PinocchioLayout(robot)
         self._frames_tcp = (self.tcp_frame,)
@@ -377,12 +347,13 @@ class WholeBodyController:
                 self._dynamic_ineq.append(lim)
         if np.any(lo > hi):
             raise ValueError("the constant limits are contradictory (some lower bound > upper bound)")
-        self._static_lo, self._static_hi = lo, hi
         self._static_LH = np.stack([lo, hi])
         self._static_G = np.vstack(static_G) if static_G else None
         self._static_h = np.concatenate(static_h) if static_h else None
         self._wheel = next((lim for lim in self._limits if isinstance(lim, WheelSpeedLimit)), None)
-        self._wheel_w = None if self._wheel is None else tuple(float(x) for x in self._wheel.W.ravel())
+        # The wheel limit's matrix as floats (the robot's own, unless a user limit has another).
+        W = None if self._wheel is None else self._wheel.W
+        self._wheel_w = None if W is None else self._wheel_mat if W is self._wheel_matrix else tuple(W.ravel().tolist())
         self._wheel_max = None if self._wheel is None else float(self._wheel.h[0])
         # Arm position limits whose bounds() is ArmPositionLimit's own: computed on the arm
         # block only (same numbers, no concatenation).
@@ -448,7 +419,7 @@ class WholeBodyController:
         a = np.asarray(q, dtype=float)
         if a.shape != (self._nq,):
             raise ValueError(f"configuration q must have shape ({self._nq},), got {a.shape}")
-        if not _all_finite(a):
+        if not all_finite(a):
             raise ValueError(f"configuration q contains NaN or inf: {a}")
         return a
 
@@ -460,10 +431,10 @@ class WholeBodyController:
             T = np.asarray(tg.tcp, dtype=float)
             if T.shape != (4, 4):
                 raise ValueError(f"tcp target must be a 4x4 pose, got shape {T.shape}")
-            r0, r1, r2, r3 = T.tolist()
-            if not math.isfinite(sum(r0) + sum(r1) + sum(r2) + sum(r3)) and not np.isfinite(T).all():
+            if not all_finite(T):
                 raise ValueError("tcp target contains NaN or inf")
-            if not _is_rotation(r0, r1, r2):
+            r0, r1, r2, _ = T.tolist()
+            if not is_rotation(r0, r1, r2):
                 raise ValueError("tcp target pose: the rotation block is not a rotation matrix")
         elif tg.tcp_twist is not None:
             raise ValueError("tcp_twist given without a tcp target")
@@ -576,8 +547,9 @@ class WholeBodyController:
 
         Raises ``ValueError`` for bad input (wrong shapes, NaN/inf, unknown target names,
         ``dt <= 0``); never for a solver failure. When the solver fails (after its own cold
-        retry), the step is solved again with the acceleration limit left out, then also
-        without the floor rows (``info.relaxed`` names them); if that fails too,
+        retry), the step is solved again with the floor and self-clearance rows made soft,
+        then also without the acceleration limit (``info.relaxed`` names what was relaxed;
+        each only where it can be the conflict); if that fails too,
         ``info.status`` says why and the command is the hold command (all zeros). The
         shipped limits leave ``u = 0`` feasible whenever the joints are within their
         limits (see :mod:`dynamoma.control.limits`), so only user rows, or a push-back from
@@ -673,7 +645,7 @@ class WholeBodyController:
                 np.maximum(lo, bl, out=lo)
                 np.minimum(hi, bu, out=hi)
                 entries.append((lim, bl, bu, False))
-        yielding = [lim.bounds(state, dt, prev) for lim in self._yielding] if self._yielding else []
+        yielding = [lim.bounds(state, dt, prev) for lim in self._yielding]
         lo_firm, hi_firm = lo, hi
         if yielding:
             lo, hi = lo.copy(), hi.copy()
@@ -688,10 +660,12 @@ class WholeBodyController:
         solve_time, iterations, retried = res.solve_time, res.iterations, getattr(res, "retried", False)
         relaxed: tuple[str, ...] = ()
         if res.x is None:
-            # Floor rows can only be the conflict where one of them is finite (near the floor).
+            # Floor and self-clearance rows can only be the conflict where one of them is
+            # finite (near the floor, or a pair near each other).
             has_floor = any(rel and p is not None and bool(np.isfinite(p[1]).any()) for p, rel in zip(parts, self._relaxable))
             if yielding or has_floor:
-                # Relax in the documented order: the floor rows become soft (one slack),
+                # Relax in the documented order: the floor and self-clearance rows become
+                # soft (one slack),
                 # then the acceleration limit is left out as well.
                 plans = [("floor",)] if has_floor else []
                 if yielding:
@@ -761,13 +735,22 @@ class WholeBodyController:
         elif tcp_target is None:
             stalled_steps = self._stalled = 0
 
-        cmd = Command(v, w, u[2:].copy(), np.array((a * v + b_ * w, c * v + d * w)), x is None)
-        info = _step_info(
-            status, self.solver.name,
-            self._errors_thunk(task_errors, None if posture_on else posture, state, base_cmd, u),
-            () if x is None else self._active_thunk(u, lo, hi, entries, yielding, G, h, parts),
-            solve_time, iterations, blend, tcp_task.flipped and tcp_target is not None, correction, tcp_target,
-            stalled_steps >= self.config.tcp.stall_steps, stalled_steps, relaxed, retried,
+        cmd = Command(v, w, u[2:].copy(), np.array((a * v + b_ * w, c * v + d * w)), hold=x is None)
+        info = StepInfo(
+            status=status,
+            solver=self.solver.name,
+            errors=self._errors_thunk(task_errors, None if posture_on else posture, state, base_cmd, u),
+            active_limits=() if x is None else self._active_thunk(u, lo, hi, entries, yielding, G, h, parts),
+            solve_time=solve_time,
+            iterations=iterations,
+            base_blend=blend,
+            flipped=tcp_task.flipped and tcp_target is not None,
+            correction=correction,
+            tcp_target=tcp_target,
+            unreachable=stalled_steps >= self.config.tcp.stall_steps,
+            stalled_steps=stalled_steps,
+            relaxed=relaxed,
+            retried=retried,
         )
         info.step_time = time.perf_counter() - t0
         return cmd, info
@@ -781,12 +764,14 @@ class WholeBodyController:
             c = self._weight_any[task.name] = (w, bool(w.any()))
         return c[1]
 
-    #: Weight (per (m/s)^2) of the slack of the floor rows once they are made soft.
+    #: Weight (per (m/s)^2) of the slack of the floor and self-clearance rows once they
+    #: are made soft.
     floor_slack_weight = 1e4
 
     def _solve_soft_floor(self, H, g, lo, hi, G, h, parts):
-        """Solve with the floor rows softened: ``G_f u - s <= h_f``, ``s >= 0`` (m/s), cost
-        ``floor_slack_weight * s^2 / 2`` added; the other rows stay hard."""
+        """Solve with the floor and self-clearance rows softened: ``G_f u - s <= h_f``,
+        ``s >= 0`` (m/s, one slack for all of them), cost ``floor_slack_weight * s^2 / 2``
+        added; the other rows stay hard."""
         nu = H.shape[0]
         n_static = 0 if self._static_G is None else self._static_G.shape[0]
         slack_col = np.zeros(G.shape[0])

@@ -26,11 +26,12 @@ run.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from dynamoma.control.checks import all_finite
 
 __all__ = [
     "QPResult",
@@ -82,9 +83,7 @@ class QPSolver:
             res = QPResult(None, f"error: {type(exc).__name__}: {exc}")
         res.solve_time = time.perf_counter() - t0
         x = res.x
-        # A sum of squares is finite only if every entry is (or look entry by entry when
-        # it overflows).
-        if x is not None and not math.isfinite(x @ x) and not np.isfinite(x).all():
+        if x is not None and not all_finite(x):
             self.reset()
             res.x, res.status = None, "error: non-finite solution"
         return res

@@ -17,8 +17,8 @@ The velocity task :class:`BaseCommandTask` has no configuration error: its ``A``
 
 The controller does not add the tasks' costs one by one: each task writes its rows ``A`` and
 ``-b`` into one preallocated stack (:meth:`Task.fill_rows`), and the objective is one
-product ``H = A^T A``, ``g = -A^T b`` over the stack (the same terms as
-:meth:`Task.accumulate`, summed in another order).
+product ``H = A^T A``, ``g = -A^T b`` over the stack (the rows are those of
+:meth:`Task.compute_qp_objective`).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
+from dynamoma.control.checks import is_rotation
 from dynamoma.kinematics.rotations import FLIP_Z
 
 __all__ = ["Task", "TcpPoseTask", "GazeTask", "BaseCommandTask", "PostureTask"]
@@ -56,14 +57,6 @@ def _finite(x, shape: tuple[int, ...], what: str) -> np.ndarray:
     return a
 
 
-_EYE3 = np.eye(3)
-
-
-def _det3(R: np.ndarray) -> float:
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-
-
 def _skew(v: np.ndarray) -> np.ndarray:
     x, y, z = v.tolist()
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -81,6 +74,38 @@ def _scalar(x: float, what: str, lo: float = 0.0, hi: float = math.inf) -> float
     if not (math.isfinite(v) and lo <= v <= hi):
         raise ValueError(f"{what} must be in [{lo}, {hi}], got {x!r}")
     return v
+
+
+def _far_factor(d: float, lo: float, hi: float) -> float:
+    """0 (position error ``d`` under ``lo``) .. 1 (over ``hi``), smoothstep."""
+    if d <= lo:
+        return 0.0
+    z = min((d - lo) / (hi - lo), 1.0)
+    return z * z * (3.0 - 2.0 * z)
+
+
+def _orientation_factor(far_scale: float, z: float) -> float:
+    """Factor on the orientation weights at far factor ``z``: ``far_scale ** z`` (linear
+    ``1 - z`` when ``far_scale`` is 0)."""
+    return far_scale**z if far_scale > 0 else 1.0 - z
+
+
+def _rate_scale(r0: float, r1: float, r2: float, r3: float, r4: float, r5: float,
+                max_linear: float | None, max_angular: float | None) -> float:
+    """The factor (<= 1) that brings a rate ``[r0 .. r5]`` (linear, then angular) under
+    ``max_linear`` (norm of the linear part) and ``max_angular`` (of the angular part),
+    both parts scaled together; ``None``: no cap. Plain floats: six numbers cost less
+    than numpy's calls."""
+    s = 1.0
+    if max_linear is not None:
+        n = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        if n > max_linear:
+            s = max_linear / n
+    if max_angular is not None:
+        n = math.sqrt(r3 * r3 + r4 * r4 + r5 * r5)
+        if n * s > max_angular:
+            s = max_angular / n
+    return s
 
 
 class Task:
@@ -132,41 +157,16 @@ class Task:
         we = w * e
         return w[:, None] * J, w * r, self.lm_damping * float(we @ we)
 
-    def accumulate(self, H: np.ndarray, g: np.ndarray, state, dt: float, weight_scale: float = 1.0) -> tuple[np.ndarray, float]:
-        """Add this task's cost (weights times ``weight_scale``) to the objective
-        ``1/2 u^T H u + g^T u`` in place: ``H += A^T A``, ``g -= A^T b`` (the QP's objective
-        is ``sum ||A u - b||^2`` halved). Returns ``(error, mu)``. Same terms as
-        :meth:`compute_qp_objective`, without intermediate copies."""
-        e, J = self.error_and_jacobian(state)
-        return e, self._add_terms(H, g, e, J, self.feedforward(state), dt, weight_scale)
-
-    def _add_terms(self, H: np.ndarray, g: np.ndarray, e: np.ndarray, J: np.ndarray, ff: np.ndarray | None,
-                   dt: float, weight_scale: float) -> float:
-        """``H += A^T A``, ``g -= A^T b`` for error ``e``, Jacobian ``J`` and feed-forward
-        ``ff``; returns the Levenberg-Marquardt damping ``mu``."""
-        r = self.target_rate(e, dt, ff)
-        w = self.effective_weight(e)
-        if weight_scale != 1.0:
-            w = w * weight_scale
-        self.last_weight = w
-        A = w[:, None] * J
-        H += A.T @ A
-        g -= A.T @ (w * r)
-        if self.lm_damping:
-            we = w * e
-            return self.lm_damping * float(we @ we)
-        return 0.0
-
     def fill_rows(self, A: np.ndarray, nb: np.ndarray, state, dt: float, weight_scale: float = 1.0) -> tuple[np.ndarray, float]:
         """Write this task's cost rows in place: ``A`` (dim x nu) ``= W J`` and ``nb`` (dim)
         ``= -W r`` (weights times ``weight_scale``), so that the cost is
-        ``||A u + nb||^2``. Returns ``(error, mu)``, as :meth:`accumulate`."""
+        ``||A u + nb||^2``. Returns ``(error, mu)``, ``mu`` the Levenberg-Marquardt damping
+        of :meth:`compute_qp_objective`."""
         e, J = self.error_and_jacobian(state)
         r = self.target_rate(e, dt, self.feedforward(state))
         w = self.effective_weight(e)
         if weight_scale != 1.0:
             w = w * weight_scale
-        self.last_weight = w
         np.multiply(J, w[:, None], out=A)
         np.multiply(r, -w, out=nb)
         if self.lm_damping:
@@ -235,10 +235,6 @@ class TcpPoseTask(Task):
         self.target_twist: np.ndarray | None = None
         self.flipped = False
         self.last_error: np.ndarray | None = None
-        #: Jacobian and feed-forward rate of the last :meth:`accumulate` (for diagnostics).
-        self.last_jacobian: np.ndarray | None = None
-        self.last_feedforward: np.ndarray | None = None
-        self.last_weight: np.ndarray | None = None
         self.last_far_factor = 1.0
         self.last_terms = None
 
@@ -257,8 +253,7 @@ class TcpPoseTask(Task):
             self.target, self.target_twist = pose, twist
             return
         T = _finite(pose, (4, 4), "tcp target pose")
-        R = T[:3, :3]
-        if np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0:
+        if not is_rotation(*T[:3].tolist()):
             raise ValueError("tcp target pose: the rotation block is not a rotation matrix")
         self.target = T
         self.target_twist = None if twist is None else _finite(twist, (6,), "tcp target twist")
@@ -270,12 +265,7 @@ class TcpPoseTask(Task):
         """0 (position error under ``orientation_blend[0]``) .. 1 (over ``[1]``), smoothstep."""
         if error is None:
             return 1.0
-        d = _norm(error[:3])
-        lo, hi = self.orientation_blend
-        if d <= lo:
-            return 0.0
-        z = min((d - lo) / (hi - lo), 1.0)
-        return z * z * (3.0 - 2.0 * z)
+        return _far_factor(_norm(error[:3]), *self.orientation_blend)
 
     def effective_weight(self, error: np.ndarray) -> np.ndarray:
         self.last_error = error
@@ -285,7 +275,7 @@ class TcpPoseTask(Task):
         if z == 0.0:
             return self.weight
         w = self.weight.copy()
-        w[3:] *= self.orientation_far_scale**z if self.orientation_far_scale > 0 else 1.0 - z
+        w[3:] *= _orientation_factor(self.orientation_far_scale, z)
         return w
 
     def _target_rotation(self, R: np.ndarray) -> np.ndarray:
@@ -330,25 +320,6 @@ class TcpPoseTask(Task):
         self._E = E
         return e, J
 
-    def accumulate(self, H, g, state, dt, weight_scale=1.0):
-        # The terms of Task.accumulate in the same floating-point order, with Jlog3
-        # evaluated once for the Jacobian and the feed-forward.
-        e, E, _ = self._parts(state)
-        J6 = state.jacobian(self.frame)
-        Jl = pin.Jlog3(E)
-        J = np.empty_like(J6)
-        J[:3] = J6[:3]
-        J[3:] = Jl.T @ J6[3:]
-        self._E = E
-        ff = None
-        tw = self.target_twist
-        if tw is not None:
-            ff = np.empty(6)
-            ff[:3] = tw[:3]
-            ff[3:] = Jl @ tw[3:]
-        self.last_jacobian, self.last_feedforward = J, ff
-        return e, self._add_terms(H, g, e, J, ff, dt, weight_scale)
-
     def fill_rows(self, A, nb, state, dt, weight_scale=1.0):
         # Task.fill_rows with the six error, rate and weight numbers as Python floats (for
         # six numbers numpy's per-call cost dominates) and Jlog3 evaluated once for the
@@ -367,33 +338,18 @@ class TcpPoseTask(Task):
         e = np.array((ex, ey, ez, ea, eb, ec))
         self.last_error = e
         # Far factor (orientation_blend) and the weights.
-        d = math.sqrt(ex * ex + ey * ey + ez * ez)
-        lo, hi = self.orientation_blend
-        if d <= lo:
-            z = 0.0
-        else:
-            z = min((d - lo) / (hi - lo), 1.0)
-            z = z * z * (3.0 - 2.0 * z)
-        self.last_far_factor = z
+        z = self.last_far_factor = _far_factor(math.sqrt(ex * ex + ey * ey + ez * ez), *self.orientation_blend)
         w0, w1, w2, w3, w4, w5 = self.weight.tolist()
         fs = self.orientation_far_scale
         if fs != 1.0 and z != 0.0:
-            f = fs**z if fs > 0 else 1.0 - z
+            f = _orientation_factor(fs, z)
             w3, w4, w5 = w3 * f, w4 * f, w5 * f
         if weight_scale != 1.0:
             w0, w1, w2, w3, w4, w5 = (w * weight_scale for w in (w0, w1, w2, w3, w4, w5))
         # Wanted rate: -gain e / dt, scaled as a whole under the speed caps, + feed-forward.
         c = -self.gain / dt
         r0, r1, r2, r3, r4, r5 = c * ex, c * ey, c * ez, c * ea, c * eb, c * ec
-        s = 1.0
-        if self.max_linear_speed is not None:
-            n = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-            if n > self.max_linear_speed:
-                s = self.max_linear_speed / n
-        if self.max_angular_speed is not None:
-            n = math.sqrt(r3 * r3 + r4 * r4 + r5 * r5)
-            if n * s > self.max_angular_speed:
-                s = self.max_angular_speed / n
+        s = _rate_scale(r0, r1, r2, r3, r4, r5, self.max_linear_speed, self.max_angular_speed)
         if s < 1.0:
             r0, r1, r2, r3, r4, r5 = r0 * s, r1 * s, r2 * s, r3 * s, r4 * s, r5 * s
         tw = self.target_twist
@@ -429,19 +385,10 @@ class TcpPoseTask(Task):
 
     def target_rate(self, error: np.ndarray, dt: float, feedforward: np.ndarray | None = None) -> np.ndarray:
         r = (-self.gain / dt) * error
-        s = 1.0
         if self.max_linear_speed is not None or self.max_angular_speed is not None:
-            r0, r1, r2, r3, r4, r5 = r.tolist()
-        if self.max_linear_speed is not None:
-            n = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-            if n > self.max_linear_speed:
-                s = self.max_linear_speed / n
-        if self.max_angular_speed is not None:
-            n = math.sqrt(r3 * r3 + r4 * r4 + r5 * r5)
-            if n * s > self.max_angular_speed:
-                s = self.max_angular_speed / n
-        if s < 1.0:
-            r *= s
+            s = _rate_scale(*r.tolist(), self.max_linear_speed, self.max_angular_speed)
+            if s < 1.0:
+                r *= s
         return r if feedforward is None else r + feedforward
 
     def error_summary(self, error: np.ndarray) -> dict[str, float]:
@@ -601,19 +548,6 @@ class BaseCommandTask(Task):
         w = self.weight
         return w[:, None] * self.compute_jacobian(state), w * self.command, 0.0
 
-    def accumulate(self, H, g, state, dt, weight_scale=1.0):
-        # A = [diag(w) | 0]: A^T A and A^T b touch (v, omega) only.
-        if self.command is None:
-            raise ValueError("BaseCommandTask has no target: call set_target((v, omega)) first")
-        w = self.weight * weight_scale if weight_scale != 1.0 else self.weight
-        w0, w1 = float(w[0]), float(w[1])
-        c0, c1 = float(self.command[0]), float(self.command[1])
-        H[0, 0] += w0 * w0
-        H[1, 1] += w1 * w1
-        g[0] -= w0 * (w0 * c0)
-        g[1] -= w1 * (w1 * c1)
-        return np.zeros(2), 0.0
-
     def fill_rows(self, A, nb, state, dt, weight_scale=1.0):
         # A = [diag(w) | 0], nb = -w * command; the zero columns stay as the caller left them.
         if self.command is None:
@@ -650,7 +584,6 @@ class PostureTask(Task):
         super().__init__(weight, gain, lm_damping)
         self.max_speed = None if max_speed is None else _scalar(max_speed, "posture max_speed")
         self._J: np.ndarray | None = None
-        self._diag, self._diag_m = None, -1  # flat indices of the arm block's diagonal in H
         self._rows_A = self._rows_key = self._rows_w = None  # fill_rows' constant part
         self._rows_scale = 1.0
         self.set_target(nominal)
@@ -672,22 +605,6 @@ class PostureTask(Task):
         if q.shape != self.nominal.shape:
             raise ValueError(f"posture nominal has {self.nominal.size} joints, the arm has {q.size}")
         return q - self.nominal
-
-    def accumulate(self, H, g, state, dt, weight_scale=1.0):
-        # J = [0 | I]: A^T A is diagonal on the arm block.
-        e = self.compute_error(state)
-        w = self.weight * weight_scale
-        w2 = w * w
-        n = self.dim
-        m = H.shape[0]
-        if self._diag_m != m:
-            self._diag, self._diag_m = np.arange(m - n, m) * (m + 1), m
-        H.flat[self._diag] += w2
-        g[-n:] -= w2 * self.target_rate(e, dt)
-        if self.lm_damping:
-            we = w * e
-            return e, self.lm_damping * float(we @ we)
-        return e, 0.0
 
     def fill_rows(self, A, nb, state, dt, weight_scale=1.0):
         # A = [0 | diag(w)] (written only when the weights change), nb = -w * rate.

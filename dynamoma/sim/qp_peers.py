@@ -20,8 +20,8 @@ Neither has a differential drive: out of the box the planar base also moves side
 (``no_slip=False``, "holonomic"). With ``no_slip=True`` a hard equality
 ``lateral base velocity = 0`` is added through the library's own ``constraints``
 argument (a one-row task), which makes the base a differential drive. The feedback
-task gains and limits are theirs; the base/arm regularisation blend, speed caps and floor
-rows of ours have no counterpart.
+task gains and limits are theirs; the base/arm regularisation blend, speed caps, floor
+rows and self-clearance rows of ours have no counterpart.
 
 Each peer follows the protocol of :mod:`dynamoma.control.bench`: ``prepare(T, twist)``
 (untimed: converts the target), ``solve(prepared, dt)`` (timed: kinematics at the current
@@ -89,7 +89,7 @@ class PinkPeer:
         b = robot.base
         vmax = np.concatenate([[b.v_max, b.v_max, b.omega_max], robot.arm_velocity_limit])
         self.limits = [ConfigurationLimit(self.model), VelocityLimit(self.model, vmax)]
-        self.constraints = [_pink_no_lateral_task(pink, self.model.nv)] if no_slip else None
+        self.constraints = [_pink_no_lateral_task(self.model.nv)] if no_slip else None
         self.velocity = np.zeros(self.model.nv)
 
     def _to_pin(self, q: np.ndarray) -> np.ndarray:
@@ -124,7 +124,7 @@ class PinkPeer:
         return float(v[0]), float(v[1]), float(v[2])
 
 
-def _pink_no_lateral_task(pink, nv: int):
+def _pink_no_lateral_task(nv: int):
     """A one-row pink task with error 0 and Jacobian ``e_1``: as a constraint, the planar
     joint's lateral velocity (base frame) is zero."""
     from pink.tasks import Task

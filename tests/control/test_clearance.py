@@ -84,6 +84,37 @@ def test_bad_clearance_declarations_are_refused(tmp_path):
         SelfClearance(r)
 
 
+def test_a_half_declared_clearance_model_is_refused_by_the_controller(tmp_path):
+    # Spheres without capsules (or the reverse) would give no rows at all: the controller
+    # says so instead of running without them.
+    text = SHIPPED_ROBOT.read_text().replace('urdf = "mobile_ur5.urdf"', f'urdf = "{SHIPPED_ROBOT.parent / "mobile_ur5.urdf"}"')
+    half = tmp_path / "half.toml"
+    for line, lacking in (('capsules = [["forearm_link", "wrist_1_link", 0.06]]', "capsules"),
+                          ('spheres = [["camera_optical", 0.05]]', "spheres")):
+        assert line in text
+        half.write_text(text.replace(line, ""))
+        r = RobotModel.from_config(half)
+        with pytest.raises(ValueError, match=f"but no {lacking}"):
+            WholeBodyController(r)
+        with pytest.raises(ValueError, match="at least one sphere"):
+            SelfClearance(r)
+        # With the rows switched off, the controller is built (and has none).
+        ctrl = WholeBodyController(r, ControllerConfig(clearance=None))
+        assert not any(isinstance(lim, SelfClearance) for lim in ctrl.limits)
+
+
+def test_clearance_parameters_are_refused_with_the_bad_value_named(robot):
+    from dynamoma.control.config import ClearanceConfig
+
+    for kwargs, value in (({"gain": 0.0}, "0.0"), ({"gain": 1.5}, "1.5"), ({"margin": -0.01}, "-0.01"),
+                          ({"activation": float("nan")}, "nan")):
+        name = next(iter(kwargs))
+        with pytest.raises(ValueError, match=rf"ClearanceConfig\.{name} .*{value}"):
+            ClearanceConfig(**kwargs)
+        with pytest.raises(ValueError, match=rf"SelfClearance {name} .*{value}"):
+            SelfClearance(robot, **kwargs)
+
+
 def test_the_rows_are_the_exact_rate_of_the_clearance(robot):
     # Only the sphere's Jacobian is used (module docstring): the row must still be the
     # derivative of the clearance, for any command, anywhere.

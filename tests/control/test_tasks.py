@@ -163,6 +163,46 @@ def test_qp_objective_has_the_documented_form(robot, rng):
     assert mu == pytest.approx(1e-3 * float((W * e) @ (W * e)))
 
 
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},  # no caps, no far scaling
+        {"max_linear_speed": 0.3, "max_angular_speed": 0.8, "orientation_far_scale": 0.2, "lm_damping": 1e-3},
+        {"max_angular_speed": 0.4, "orientation_far_scale": 0.0, "symmetric": True},
+    ],
+)
+def test_tcp_fill_rows_gives_the_reference_objective(robot, rng, options):
+    # The per-step path (fill_rows, plain floats) against compute_qp_objective (numpy, the
+    # reference): same rows, same damping, with and without a target twist, near and far
+    # (speed caps and the orientation far factor active or not).
+    kw = dict(position_weight=2.0, orientation_weight=0.5, gain=0.7, orientation_blend=(0.1, 0.6), **options)
+    fast, ref = TcpPoseTask(robot.frames.tcp, **kw), TcpPoseTask(robot.frames.tcp, **kw)
+    dt, capped, scaled = 0.02, 0, 0
+    for k, q in enumerate(_configs(robot, rng, 10)):
+        T = robot.pose(robot.frames.tcp, q)
+        pose = _random_pose(rng, T[:3, 3], spread=0.05 if k % 2 else 0.8)
+        twist = rng.normal(size=6) if k % 3 else None
+        for task in (fast, ref):
+            task.set_target(pose, twist)
+        state = KinematicState(robot, q, [robot.frames.tcp])
+        A = np.full((6, robot.nu), np.nan)
+        nb = np.full(6, np.nan)
+        e_fast, mu_fast = fast.fill_rows(A, nb, state, dt)
+        A_ref, b_ref, mu_ref = ref.compute_qp_objective(state, dt)
+        e_ref = ref.compute_error(state)
+        np.testing.assert_allclose(e_fast, e_ref, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(A, A_ref, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(-nb, b_ref, rtol=1e-12, atol=1e-12)
+        assert mu_fast == pytest.approx(mu_ref, rel=1e-12, abs=1e-15)
+        assert fast.last_far_factor == pytest.approx(ref.far_factor(e_ref), abs=1e-15)
+        r = ref.target_rate(e_ref, dt)
+        capped += not np.allclose(r, -0.7 * e_ref / dt)
+        scaled += ref.far_factor(e_ref) > 0
+    if options.get("max_angular_speed") is not None:
+        assert capped > 0  # the caps were exercised
+    assert scaled > 0
+
+
 def test_kinematic_state_matches_the_robot_model(robot, rng):
     """KinematicState's direct pinocchio path gives RobotModel's poses and Jacobians."""
     frames = (robot.frames.tcp, robot.frames.camera, robot.frames.base)
