@@ -76,12 +76,20 @@ def plot_paths(settings: Sequence[str] = DOMM_PLUS_SETTINGS, seeds: Iterable[int
         side.set_xlabel("t (s)")
         side.set_ylabel("height (m)")
         side.grid(alpha=0.3)
-    fig.suptitle(f"DOMM object paths (seeds {seeds[0]}..{seeds[-1]}; dashed: stand-off radius, "
-                 "square: stand-off brake starts)", fontsize=10)
+    return _save(fig, out, 110, f"DOMM object paths (seeds {seeds[0]}..{seeds[-1]}; dashed: stand-off radius, "
+                                "square: stand-off brake starts)")
+
+
+def _save(fig, out: str | Path, dpi: int, title: str | None = None) -> Path:
+    """Title, lay out, write (making the folder) and close ``fig``; the path written."""
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
 
@@ -158,14 +166,7 @@ def plot_episode(time: np.ndarray, paths: Mapping[str, np.ndarray], distances: M
         ax.grid(alpha=0.3)
     for ax in (top, height, dist):  # below the panels, clear of the data
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, frameon=False)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out, 100, title)
 
 
 def main(argv: list[str] | None = None) -> None:
