@@ -177,10 +177,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     if args.scenario and args.setting is not None:
         raise ValueError("--scenario replaces the presets: do not give --setting with it")
-    if args.workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {args.workers}")
-    if args.address and args.backend != "ray":
-        raise ValueError("--address is the Ray cluster to run on: give it with --backend ray")
+    _check_backend_args(args)
     if args.trials < 1:
         raise ValueError(f"--trials must be at least 1, got {args.trials}")
     controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
@@ -227,6 +224,25 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 1 if payload["failed_controllers"] else 0
 
 
+def _check_backend_args(args: argparse.Namespace) -> None:
+    """``ValueError`` for a --workers below 1 or an --address without --backend ray."""
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    if args.address and args.backend != "ray":
+        raise ValueError("--address is the Ray cluster to run on: give it with --backend ray")
+
+
+def _add_backend_args(s: argparse.ArgumentParser, job: str) -> None:
+    """--backend and --address of a command whose ``job``s (e.g. trial) run on a backend."""
+    s.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help=f"local: a process pool on this machine (default); ray: one Ray task per {job} "
+                   f"(needs pip install -e '.[cluster]'); a {job} whose worker dies is retried once, then "
+                   "recorded as failed")
+    s.add_argument("--address", default=None,
+                   help="with --backend ray: an existing Ray cluster (e.g. auto, or HEAD_IP:6379); without it "
+                   "Ray starts on this machine with --workers CPUs")
+
+
 def _soak(args: argparse.Namespace) -> int:
     from dynamoma.sim.soak import SoakConfig, run_soak
 
@@ -269,8 +285,10 @@ def _soak(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
+    from dynamoma.sim.backends import BackendUnavailable
     from dynamoma.train.collect import ALL_SETTINGS, CollectConfig, collect
 
+    _check_backend_args(args)
     settings = ALL_SETTINGS if args.setting == "all" else tuple(x.strip() for x in args.setting.split(","))
     cfg = CollectConfig(
         settings=settings, episodes={"train": args.train, "val": args.val, "test": args.test},
@@ -279,9 +297,19 @@ def _collect(args: argparse.Namespace) -> int:
         train_objects=tuple(args.train_objects.split(",")) if args.train_objects else "train",
         test_objects=tuple(args.test_objects.split(",")) if args.test_objects else "test",
     )
-    summary = collect(args.out, cfg, workers=args.workers)
+    try:
+        summary = collect(args.out, cfg, workers=args.workers, backend=args.backend, address=args.address)
+    except BackendUnavailable as exc:  # --backend ray without Ray installed
+        print(f"dynamoma collect: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # the Ray cluster was lost
+        print(f"dynamoma collect: error: {exc}", file=sys.stderr)
+        return 1
     print(json.dumps(summary, indent=2))
-    return 0
+    for f in summary["failed"]:
+        print(f"dynamoma collect: error: {f['split']} episode {f['setting']} seed {f['seed']} failed "
+              f"(left out): {f['error']}", file=sys.stderr)
+    return 1 if summary["failed"] else 0
 
 
 def _train_predictor(args: argparse.Namespace) -> int:
@@ -296,13 +324,26 @@ def _train_policy(args: argparse.Namespace) -> int:
     import json
     from dataclasses import replace
 
+    from dynamoma.sim.backends import BackendError, BackendUnavailable
+    from dynamoma.train.env_workers import WorkerError
     from dynamoma.train.stages import StageConfig, load_stage_config, train_stage
 
     over = {"iterations": args.iterations, "seed": args.seed, "init": args.init}
     cfg = load_stage_config(args.config, stage=args.stage, **over) if args.config else replace(
         StageConfig(stage="teacher"), stage=args.stage, **{k: v for k, v in over.items() if v is not None})
+    env_over = {"workers_backend": args.workers_backend, "address": args.address}
+    if any(v is not None for v in env_over.values()):
+        cfg = replace(cfg, env=replace(cfg.env, **{k: v for k, v in env_over.items() if v is not None}))
     out = args.out or f"out/policy/{cfg.stage}"
-    summary = train_stage(cfg, out, resume=args.resume)
+    try:
+        summary = train_stage(cfg, out, resume=args.resume)
+    except BackendUnavailable as exc:  # workers_backend "ray" without Ray installed
+        print(f"dynamoma train-policy: error: {exc}", file=sys.stderr)
+        return 2
+    except (BackendError, WorkerError) as exc:  # the Ray cluster, or an env worker, was lost
+        print(f"dynamoma train-policy: error: {exc}; continue from the last checkpoint with --resume",
+              file=sys.stderr)
+        return 1
     print(json.dumps(summary, indent=1, default=str))
     return 0
 
@@ -455,13 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)),
                    help="worker processes (local backend), or the CPUs of the Ray instance started without "
                    "--address")
-    s.add_argument("--backend", default="local", choices=["local", "ray"],
-                   help="local: a process pool on this machine (default); ray: one Ray task per trial "
-                   "(needs pip install -e '.[cluster]'); a trial whose worker dies is retried once, then "
-                   "recorded as failed")
-    s.add_argument("--address", default=None,
-                   help="with --backend ray: an existing Ray cluster (e.g. auto, or HEAD_IP:6379); without it "
-                   "Ray starts on this machine with --workers CPUs")
+    _add_backend_args(s, "trial")
     s.add_argument("--grasp-source", default="camera", choices=["camera", "annotations"],
                    help="camera: render depth and run the detector; annotations: faster, no rendering")
     s.add_argument("--cache", help="grasp annotation cache folder")
@@ -560,7 +595,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--train-objects", help="comma-separated training objects (default: all of the train split)")
     s.add_argument("--test-objects", help="comma-separated test objects (default: all of the test split)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--workers", type=int, default=1,
+                   help="worker processes (local backend), or the CPUs of the Ray instance started without --address")
+    _add_backend_args(s, "episode")
     s.set_defaults(func=_collect)
 
     s = sub.add_parser("train-predictor", help="train a learned grasp-trajectory predictor")
@@ -582,6 +619,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--iterations", type=int, help="training iterations (overrides the config)")
     s.add_argument("--seed", type=int, help="seed (overrides the config)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    s.add_argument("--workers-backend", choices=["process", "ray"],
+                   help="where the env's workers step (overrides [env] workers_backend): process (default) or ray "
+                   "(Ray actors; pip install -e '.[cluster]')")
+    s.add_argument("--address", help="with --workers-backend ray: an existing Ray cluster (e.g. auto, or "
+                   "HEAD_IP:6379); without it Ray starts on this machine (overrides [env] address)")
     s.set_defaults(func=_train_policy)
 
     s = sub.add_parser("eval-predictor", help="offline evaluation of the predictors on the test split")

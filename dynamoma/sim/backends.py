@@ -1,26 +1,28 @@
-"""Where the benchmark's trials run: a local process pool (the default) or a Ray cluster.
+"""Where independent, seeded jobs run: a local process pool (the default) or a Ray cluster.
 
-A backend takes the runner's jobs and hands each finished trial's record to the runner's
-``sink`` (the one that appends to the JSONL file); it owns no records, no lock and no
-resume logic -- those stay in :func:`dynamoma.sim.runner.run_benchmark`, whatever the
-backend. A job is ``(episode_fn, scenario, controller, seed, grasp_source, cache_dir)``
-and its record is :func:`dynamoma.sim.runner.run_trial`'s, so a trial gives the same
-record on every backend (its seed is in the job; nothing depends on which worker runs it).
+A backend runs jobs and hands each job's result to a ``sink`` as it finishes; it owns no
+results, no files and no resume logic -- those stay with the caller (the benchmark's
+:func:`dynamoma.sim.runner.run_benchmark`, which sends :class:`~dynamoma.sim.runner.TrialJob`
+jobs, and the predictor data collection of ``dynamoma.train.collect``). A job is any
+picklable object with the two methods of :class:`Job`: ``run(env_cache)`` gives its result
+(a job carries its own seed: nothing depends on which worker runs it, so a job gives the
+same result on every backend) and ``failed(error, tb)`` the result to record when the
+worker running it died every try.
 
 - :class:`LocalBackend`: serial with one worker, else a ``forkserver`` process pool.
   A worker process that dies (a crash, ``kill -9``, the OOM killer) breaks the pool; the
-  trials that were running then are each retried once alone in a fresh one-worker pool
+  jobs that were running then are each retried once alone in a fresh one-worker pool
   (:data:`LOCAL_TRIAL_RETRIES`) and recorded as failed if that worker dies too; the other
-  trials go on in a fresh pool. Every trial is recorded.
-- :class:`RayBackend`: one Ray task per trial (``ray.remote`` with ``num_cpus=1``); Ray
-  reuses its worker processes, each keeping its environments between trials like a local
+  jobs go on in a fresh pool. Every job gets a result.
+- :class:`RayBackend`: one Ray task per job (``ray.remote`` with ``num_cpus=1``); Ray
+  reuses its worker processes, each keeping its environments between jobs like a local
   worker. A worker that dies (a crash, the OOM killer, a lost node) costs only its
-  current trial, which Ray retries once (``max_retries``); if the retry dies too, the
-  trial is recorded as failed with the error. Losing the cluster itself raises
-  :class:`BackendError` (finished trials kept, ``--resume`` continues).
+  current job, which Ray retries once (``max_retries``); if the retry dies too, the
+  job is recorded as failed with the error. Losing the cluster itself raises
+  :class:`BackendError` (finished jobs kept, the benchmark's ``--resume`` continues).
 
 Ray is an optional dependency (``pip install -e '.[cluster]'``); it is imported only when
-the Ray backend runs.
+the Ray backend (or :func:`connect_ray`) runs.
 """
 
 from __future__ import annotations
@@ -30,23 +32,32 @@ import os
 import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
-from dynamoma.sim.runner import failed_record, run_trial
-
-__all__ = ["BACKENDS", "LOCAL_TRIAL_RETRIES", "RAY_TASK_RETRIES", "BackendError", "BackendUnavailable", "LocalBackend", "RayBackend", "make_backend", "require_ray"]
+__all__ = ["BACKENDS", "LOCAL_TRIAL_RETRIES", "RAY_TASK_RETRIES", "BackendError", "BackendUnavailable", "Job",
+           "LocalBackend", "RayBackend", "connect_ray", "make_backend", "require_ray"]
 
 BACKENDS = ("local", "ray")
-RAY_TASK_RETRIES = 1  # a trial whose worker died is run once more, then recorded as failed
+RAY_TASK_RETRIES = 1  # a job whose worker died is run once more, then recorded as failed
 LOCAL_TRIAL_RETRIES = 1  # the same on the local backend (the retry runs alone in a fresh pool)
-_RAY_LOCAL_OBJECT_STORE = 256 * 1024**2  # records are small: a locally started Ray needs little shared memory
+_RAY_LOCAL_OBJECT_STORE = 256 * 1024**2  # results are small or fetched at once: a local Ray needs little shared memory
 
-Job = tuple
-Sink = Callable[[dict[str, Any]], None]
+Sink = Callable[[Any], None]
+
+
+class Job(Protocol):
+    """One unit of work for a backend: picklable, and seeded by its own fields."""
+
+    def run(self, env_cache: dict) -> Any:
+        """Run in this process; ``env_cache`` is this process's store of environments,
+        kept between jobs (a key names what its environment was built from)."""
+
+    def failed(self, error: str, tb: str | None = None) -> Any:
+        """The result to record when the worker running this job died on every try."""
 
 
 class BackendError(RuntimeError):
-    """The backend lost what runs the trials (not one trial); finished trials are kept."""
+    """The backend lost what runs the jobs (not one job); finished jobs are kept."""
 
 
 class BackendUnavailable(ImportError):
@@ -54,7 +65,7 @@ class BackendUnavailable(ImportError):
 
 
 # ------------------------------------------------------------------ in a worker
-_WORKER_ENVS: dict = {}  # one environment per (scenario, source, cache), kept between trials
+_WORKER_ENVS: dict = {}  # this process's environments, kept between jobs (Job.run's env_cache)
 _STARTED = None  # the pool's queue of started job numbers (a local pool's worker)
 
 
@@ -67,23 +78,21 @@ def _init_worker(started=None) -> None:
     _STARTED = started
 
 
-def _run_numbered(number: int, job: Job) -> dict[str, Any]:
+def _run_numbered(number: int, job: Job) -> Any:
     """:func:`run_job` after telling the parent that job ``number`` starts (a synchronous
-    pipe write: it is out before anything can kill this worker mid-trial)."""
+    pipe write: it is out before anything can kill this worker mid-job)."""
     if _STARTED is not None:
         _STARTED.put(number)
     return run_job(job)
 
 
-def run_job(job: Job) -> dict[str, Any]:
-    """Run one job in this process (reusing this process's environments); its record."""
-    episode_fn, scenario, controller, seed, grasp_source, cache_dir = job
-    return run_trial(scenario, controller, seed, grasp_source, cache_dir, env_cache=_WORKER_ENVS,
-                     episode_fn=episode_fn)
+def run_job(job: Job) -> Any:
+    """Run one job in this process (reusing this process's environments); its result."""
+    return job.run(_WORKER_ENVS)
 
 
-def _ray_trial(job: Job) -> dict[str, Any]:
-    """The body of the Ray task: one trial in a Ray worker process."""
+def _ray_job(job: Job) -> Any:
+    """The body of the Ray task: one job in a Ray worker process."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo makes a context (a cluster may not set it)
     return run_job(job)
 
@@ -91,7 +100,7 @@ def _ray_trial(job: Job) -> dict[str, Any]:
 # ------------------------------------------------------------------ local
 class LocalBackend:
     """Serial with ``workers <= 1`` (or one job), else a pool of ``workers`` processes.
-    A dead worker costs a retry of the trials it broke, never the run (module docstring)."""
+    A dead worker costs a retry of the jobs it broke, never the run (module docstring)."""
 
     name = "local"
 
@@ -105,8 +114,8 @@ class LocalBackend:
         return None
 
     def run(self, jobs: Sequence[Job], sink: Sink) -> None:
-        """Run ``jobs`` and pass each record to ``sink`` as it finishes. A worker that dies
-        breaks the pool: the trials running then are retried alone (``retries`` times), then
+        """Run ``jobs`` and pass each result to ``sink`` as it finishes. A worker that dies
+        breaks the pool: the jobs running then are retried alone (``retries`` times), then
         recorded as failed; the others go on in a fresh pool. On any other exception
         (Ctrl-C included) pending jobs are cancelled and worker processes terminated."""
         jobs = list(jobs)
@@ -119,7 +128,7 @@ class LocalBackend:
             broken, suspects, progressed = self._pool_run(pending, sink)
             if broken is None:
                 return
-            if not suspects and not progressed:  # workers die before any trial starts
+            if not suspects and not progressed:  # workers die before any job starts
                 raise broken
             for number in sorted(suspects):  # one of them killed its worker; the rest were killed with it
                 sink(self._retry_alone(pending.pop(number)))
@@ -160,9 +169,9 @@ class LocalBackend:
         drain()
         return broken, started & set(pending), progressed
 
-    def _retry_alone(self, job: Job) -> dict[str, Any]:
-        """``job`` in a fresh one-worker pool, up to ``retries`` times; its record, or a
-        failed record if the worker dies every time."""
+    def _retry_alone(self, job: Job) -> Any:
+        """``job`` in a fresh one-worker pool, up to ``retries`` times; its result, or its
+        failed result if the worker dies every time."""
         ctx = self._context()
         for _ in range(self.retries):
             with _Pool(1, ctx, None) as pool:
@@ -170,10 +179,8 @@ class LocalBackend:
                     return pool.submit(run_job, job).result()
                 except BrokenProcessPool:
                     pass
-        _, scenario, controller, seed, grasp_source, _ = job
-        return failed_record(scenario, controller, seed, grasp_source,
-                             error=f"BrokenProcessPool: the worker process died running this trial "
-                             f"({1 + self.retries} tries)")
+        return job.failed(f"BrokenProcessPool: the worker process died running this trial "
+                          f"({1 + self.retries} tries)")
 
 
 class _Pool:
@@ -207,8 +214,28 @@ def require_ray() -> Any:
     return ray
 
 
+def connect_ray(workers: int = 1, address: str | None = None) -> bool:
+    """Initialise Ray in this process unless it is: connect to the cluster at ``address``,
+    or without one start a local instance with ``workers`` CPUs. True if this call started
+    or joined it (the caller then shuts it down), False if Ray was already initialised
+    (the caller's own ``ray.init``: used as it is). :class:`BackendError` if it cannot."""
+    ray = require_ray()
+    if ray.is_initialized():
+        return False
+    try:
+        if address:
+            ray.init(address=address, log_to_driver=True)
+        else:  # "local": start a fresh instance even if RAY_ADDRESS points elsewhere
+            ray.init(address="local", num_cpus=int(workers), include_dashboard=False,
+                     object_store_memory=_RAY_LOCAL_OBJECT_STORE)
+    except Exception as exc:
+        where = f"the Ray cluster at {address}" if address else "a local Ray instance"
+        raise BackendError(f"cannot start or reach {where}: {type(exc).__name__}: {exc}") from exc
+    return True
+
+
 class RayBackend:
-    """One Ray task per trial on the cluster at ``address``; without an address (and with
+    """One Ray task per job on the cluster at ``address``; without an address (and with
     no Ray already initialised in this process) a local Ray instance with ``workers`` CPUs
     is started for the run and shut down after it. Ray schedules the tasks (one CPU each).
 
@@ -226,19 +253,7 @@ class RayBackend:
 
     def _connect(self) -> bool:
         """Initialise Ray unless it is; True if this call started it (and must shut it down)."""
-        ray = self.ray
-        if ray.is_initialized():
-            return False
-        try:
-            if self.address:
-                ray.init(address=self.address, log_to_driver=True)
-            else:  # "local": start a fresh instance even if RAY_ADDRESS points elsewhere
-                ray.init(address="local", num_cpus=self.workers, include_dashboard=False,
-                         object_store_memory=_RAY_LOCAL_OBJECT_STORE)
-        except Exception as exc:
-            where = f"the Ray cluster at {self.address}" if self.address else "a local Ray instance"
-            raise BackendError(f"cannot start or reach {where}: {type(exc).__name__}: {exc}") from exc
-        return True
+        return connect_ray(self.workers, self.address)
 
     def __enter__(self) -> "RayBackend":
         self._started = self._connect()
@@ -251,25 +266,26 @@ class RayBackend:
             self._started = False
             self.ray.shutdown()
 
-    def _trial_error(self, exc: BaseException) -> bool:
-        """True if ``exc`` (from ``ray.get``) is this trial's failure (record it), False if
+    def _job_error(self, exc: BaseException) -> bool:
+        """True if ``exc`` (from ``ray.get``) is this job's failure (record it), False if
         it is the cluster's (stop the run)."""
         E = self.ray.exceptions
-        if isinstance(exc, E.RayTaskError):  # the task raised outside run_trial (e.g. unpickling the job)
+        if isinstance(exc, E.RayTaskError):  # the task raised outside the job's own handling (e.g. unpickling it)
             return True
         return isinstance(exc, (E.WorkerCrashedError, E.NodeDiedError, E.OutOfMemoryError))
 
     def run(self, jobs: Sequence[Job], sink: Sink) -> None:
-        """Submit every job as a task and pass each record to ``sink`` as it finishes. A
-        trial whose worker died after its retry is recorded as failed. On any exception
-        (Ctrl-C included) the pending tasks are cancelled (their workers killed)."""
+        """Submit every job as a task and pass each result to ``sink`` as it finishes. A
+        job whose worker died after its retry is recorded as failed (:meth:`Job.failed`).
+        On any exception (Ctrl-C included) the pending tasks are cancelled (their workers
+        killed)."""
         ray = self.ray
         jobs = list(jobs)
         if not jobs:
             return
         started = False if self._entered else self._connect()
         try:
-            task = ray.remote(_ray_trial).options(num_cpus=1, max_retries=self.retries, retry_exceptions=False)
+            task = ray.remote(_ray_job).options(num_cpus=1, max_retries=self.retries, retry_exceptions=False)
             pending = {task.remote(job): job for job in jobs}
             try:
                 while pending:
@@ -280,7 +296,7 @@ class RayBackend:
                         ready = list(ready) + list(more)
                     for ref in ready:
                         job = pending.pop(ref)
-                        sink(self._record(ref, job))
+                        sink(self._result(ref, job))
             except BaseException:
                 for ref in pending:
                     try:
@@ -292,17 +308,16 @@ class RayBackend:
             if started:
                 ray.shutdown()
 
-    def _record(self, ref: Any, job: Job) -> dict[str, Any]:
+    def _result(self, ref: Any, job: Job) -> Any:
         try:
             return self.ray.get(ref)
         except self.ray.exceptions.RayError as exc:
             if isinstance(exc, (KeyboardInterrupt, self.ray.exceptions.TaskCancelledError)):
                 # Ctrl-C reached the worker (Ray reports it as a cancelled task), or the task was
-                # cancelled: the run stops as interrupted; the trial stays unrecorded for --resume.
-                raise KeyboardInterrupt(f"trial cancelled: {type(exc).__name__}") from exc
-            if not self._trial_error(exc):
+                # cancelled: the run stops as interrupted; the job stays unrecorded (--resume).
+                raise KeyboardInterrupt(f"job cancelled: {type(exc).__name__}") from exc
+            if not self._job_error(exc):
                 raise BackendError(f"the Ray cluster failed: {type(exc).__name__}: {exc}") from exc
-            _, scenario, controller, seed, grasp_source, _ = job
             if isinstance(exc, self.ray.exceptions.RayTaskError):
                 cause = getattr(exc, "cause", None) or exc
                 error = f"{type(cause).__name__}: {cause}"
@@ -310,7 +325,7 @@ class RayBackend:
                 lines = str(exc).strip().splitlines()
                 error = (f"{type(exc).__name__}: the worker died running this trial ({1 + self.retries} tries)"
                          + (f": {lines[0]}" if lines else ""))
-            return failed_record(scenario, controller, seed, grasp_source, error=error, tb=str(exc)[-4000:])
+            return job.failed(error, tb=str(exc)[-4000:])
 
 
 def make_backend(name: str, workers: int = 1, address: str | None = None) -> LocalBackend | RayBackend:

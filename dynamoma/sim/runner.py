@@ -25,7 +25,7 @@ import time
 import traceback
 from collections import Counter
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
@@ -45,6 +45,7 @@ from dynamoma.sim.scenarios import Scenario, preset
 __all__ = [
     "BENCHMARK_SETTINGS",
     "BenchmarkInterrupted",
+    "TrialJob",
     "aggregate",
     "cached_env",
     "default_summary_path",
@@ -170,6 +171,28 @@ def run_trial(scenario: Scenario, controller: str, seed: int, grasp_source: str 
     record.update(result)
     record.update(wall_s=time.perf_counter() - t0, error=error, traceback=tb)
     return to_json(record)
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """One trial as a backend job (:class:`dynamoma.sim.backends.Job`): its record is
+    :func:`run_trial`'s, its record when the worker died every try :func:`failed_record`'s."""
+
+    episode_fn: EpisodeFn
+    scenario: Scenario
+    controller: str
+    seed: int
+    grasp_source: str
+    cache_dir: str | None
+
+    def run(self, env_cache: dict) -> dict[str, Any]:
+        """The trial's record, played in this process with its environments ``env_cache``."""
+        return run_trial(self.scenario, self.controller, self.seed, self.grasp_source, self.cache_dir,
+                         env_cache=env_cache, episode_fn=self.episode_fn)
+
+    def failed(self, error: str, tb: str | None = None) -> dict[str, Any]:
+        """The record of this trial failed with ``error`` (its worker died)."""
+        return failed_record(self.scenario, self.controller, self.seed, self.grasp_source, error=error, tb=tb)
 
 
 # ------------------------------------------------------------------ statistics
@@ -460,7 +483,7 @@ def run_benchmark(
         _check_resumable(old, scenarios, grasp_source, out_path)
         done = {trial_key(r): r for r in old if trial_key(r) in planned}
         outside = sum(trial_key(r) not in planned for r in old)
-        jobs = [(episode_fn, sc, ctrl, seed, grasp_source, cache_dir)
+        jobs = [TrialJob(episode_fn, sc, ctrl, seed, grasp_source, cache_dir)
                 for sc, ctrl, seed in plan if (ctrl, sc.name, seed) not in done]
         if done:
             print(f"resuming {out_path}: {len(done)} of {len(plan)} trials recorded, {len(jobs)} to run")

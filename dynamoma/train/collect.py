@@ -12,13 +12,17 @@ Splits by episode: ``train`` and ``val`` on the training objects (disjoint episo
 split, or a subset by name: each new object costs a one-time dense-annotation build).
 Episode seeds: ``seed_base[split] + i``. The target of each frame is the ground-truth
 future (see :mod:`dynamoma.predict.data`): labels, read from the simulator's motion.
+
+Each episode is one job of a backend (:mod:`dynamoma.sim.backends`: a local process pool,
+or Ray tasks on a cluster); every episode carries its seed, so the files are the same on
+every backend and for any number of workers.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
+import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -26,7 +30,7 @@ import numpy as np
 
 from dynamoma.predict.data import ARRAY_FIELDS, DATA_FORMAT_VERSION, save_split
 
-__all__ = ["ALL_SETTINGS", "CollectConfig", "collect", "collect_episode"]
+__all__ = ["ALL_SETTINGS", "CollectConfig", "EpisodeJob", "collect", "collect_episode"]
 
 ALL_SETTINGS = ("frontal", "lateral", "chasing", "handover_easy", "handover_hard")
 
@@ -139,68 +143,96 @@ def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
     return res
 
 
-_ENVS: dict = {}
+@dataclass(frozen=True)
+class EpisodeJob:
+    """One collection episode as a backend job (:class:`dynamoma.sim.backends.Job`):
+    episode ``seed`` of ``setting`` for ``split``; ``number`` is its place in the
+    collection's order (results arrive in any order and are put back in this one)."""
+
+    number: int
+    split: str
+    setting: str
+    seed: int
+    cfg: CollectConfig
+
+    def run(self, env_cache: dict) -> dict:
+        """The episode's frames (:func:`collect_episode`) in this process, its environment
+        kept in ``env_cache``; an exception is this episode's failure (:meth:`failed`)."""
+        from dynamoma.sim.runner import cached_env
+        from dynamoma.sim.scenarios import preset
+
+        objects = self.cfg.test_objects if self.split == "test" else self.cfg.train_objects
+        objects = objects if isinstance(objects, str) else tuple(objects)
+        scenario = preset(self.setting).replace(objects=objects, episode_steps=self.cfg.episode_steps)
+        try:
+            frames = collect_episode(cached_env(scenario, self.cfg.grasp_source, None, env_cache), self.cfg, self.seed)
+        except Exception as exc:  # one failed episode, reported with the others at the end
+            return self.failed(f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=5))
+        return {"number": self.number, "frames": frames, "error": None}
+
+    def failed(self, error: str, tb: str | None = None) -> dict:
+        """The result of this episode failed with ``error`` (no frames)."""
+        return {"number": self.number, "frames": None, "error": error, "traceback": tb}
 
 
-def _run_task(task: tuple) -> tuple:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from dynamoma.sim.env import DommEnv
-    from dynamoma.sim.scenarios import preset
+def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: int = 1, progress: bool = True,
+            backend: str = "local", address: str | None = None) -> dict:
+    """Collect every split into ``out_dir/{train,val,test}.npz``; returns a summary.
 
-    split, setting, seed, cfg = task
-    objects = cfg.test_objects if split == "test" else cfg.train_objects
-    objects = objects if isinstance(objects, str) else tuple(objects)
-    key = (setting, objects)
-    env = _ENVS.get(key)
-    if env is None:
-        sc = preset(setting).replace(objects=objects, episode_steps=cfg.episode_steps)
-        env = _ENVS[key] = DommEnv(sc, grasp_source=cfg.grasp_source)
-    return split, setting, seed, collect_episode(env, cfg, seed)
-
-
-def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: int = 1, progress: bool = True) -> dict:
-    """Collect every split into ``out_dir/{train,val,test}.npz``; returns a summary."""
+    ``backend`` (:mod:`dynamoma.sim.backends`): ``"local"`` (serial with one worker, else
+    ``workers`` processes) or ``"ray"`` (one Ray task per episode on the cluster at
+    ``address``, else on a local Ray instance with ``workers`` CPUs); each episode is
+    seeded by its own job, so both give the same files. An episode that fails (it
+    raises, or its worker dies on every try) is left out of its split and listed, with
+    its error, under ``failed`` in the summary and in ``summary.json``. Raises
+    ``ImportError`` for ``"ray"`` without Ray installed,
+    :class:`~dynamoma.sim.backends.BackendError` when the Ray cluster is lost."""
     from tqdm import tqdm
 
-    out_dir = Path(out_dir)
-    tasks = [
-        (split, setting, cfg.seed_base[split] + i, cfg)
-        for split, n in cfg.episodes.items()
-        for setting in cfg.settings
-        for i in range(n)
-    ]
-    results: list[tuple] = []
-    t0 = time.perf_counter()
-    bar = tqdm(total=len(tasks), desc="collect", unit="ep", disable=not progress)
-    if workers <= 1:
-        for task in tasks:
-            results.append(_run_task(task))
-            bar.update(1)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
+    from dynamoma.sim.backends import make_backend
 
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for r in pool.map(_run_task, tasks, chunksize=2):
-                results.append(r)
-                bar.update(1)
-    bar.close()
-    summary = {"format_version": DATA_FORMAT_VERSION, "wall_s": time.perf_counter() - t0, "splits": {}}
+    out_dir = Path(out_dir)
+    specs = [(split, setting, cfg.seed_base[split] + i)
+             for split, n in cfg.episodes.items() for setting in cfg.settings for i in range(n)]
+    jobs = [EpisodeJob(k, split, setting, seed, cfg) for k, (split, setting, seed) in enumerate(specs)]
+    executor = make_backend(backend, workers, address)
+    results: dict[int, dict] = {}
+    t0 = time.perf_counter()
+
+    def sink(result: dict) -> None:
+        frames = result["frames"]
+        if frames is not None:  # own copies: Ray hands large arrays as read-only views of its object store
+            result["frames"] = {k: np.array(v) if isinstance(v, np.ndarray) else v for k, v in frames.items()}
+        results[result["number"]] = result
+        bar.update(1)
+
+    with executor, tqdm(total=len(jobs), desc="collect", unit="ep", disable=not progress) as bar:
+        executor.run(jobs, sink)
+    failed = [{"split": j.split, "setting": j.setting, "seed": j.seed, "error": results[j.number]["error"]}
+              for j in jobs if results[j.number]["frames"] is None]
+    summary = {"format_version": DATA_FORMAT_VERSION, "wall_s": time.perf_counter() - t0, "backend": backend,
+               "splits": {}, "failed": failed}
     for split in cfg.episodes:
-        rs = [r for r in results if r[0] == split]
-        objects = sorted({r[3]["object_name"] for r in rs})
+        rs = [(j, results[j.number]["frames"]) for j in jobs
+              if j.split == split and results[j.number]["frames"] is not None]
+        if not rs:  # no episodes asked for, or every one failed: no file
+            summary["splits"][split] = {"episodes": 0, "frames": 0, "objects": []}
+            continue
+        objects = sorted({res["object_name"] for _, res in rs})
         arrays: dict[str, list] = {k: [] for k in ARRAY_FIELDS}
-        for ep, (_, setting, seed, res) in enumerate(rs):
+        for ep, (job, res) in enumerate(rs):
             n = len(res["target"])
             for k in ("times", "grasps", "object_poses", "camera_poses", "candidates", "candidates_mask", "target", "step"):
                 arrays[k].append(res[k])
             arrays["episode"].append(np.full(n, ep, np.int32))
-            arrays["setting"].append(np.full(n, cfg.settings.index(setting), np.int8))
+            arrays["setting"].append(np.full(n, cfg.settings.index(job.setting), np.int8))
             arrays["object"].append(np.full(n, objects.index(res["object_name"]), np.int16))
-            arrays["seed"].append(np.full(n, seed, np.int64))
+            arrays["seed"].append(np.full(n, job.seed, np.int64))
         arrays = {k: np.concatenate(v) for k, v in arrays.items()}
         meta = {"split": split, "settings": list(cfg.settings), "objects": objects, "config": asdict(cfg),
                 "episodes": len(rs), "frames": int(len(arrays["target"]))}
         save_split(out_dir / f"{split}.npz", arrays, meta)
         summary["splits"][split] = {"episodes": len(rs), "frames": int(len(arrays["target"])), "objects": objects}
+    out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

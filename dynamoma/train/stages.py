@@ -36,10 +36,12 @@ from dynamoma.policy.config import PolicyConfig
 from dynamoma.train.rewards import RewardConfig
 from dynamoma.train.vec_env import TrainEnvConfig
 
-__all__ = ["STAGES", "PPOConfig", "StageConfig", "load_stage_config", "train_stage"]
+__all__ = ["PLACEMENT_FIELDS", "STAGES", "PPOConfig", "StageConfig", "load_stage_config", "train_stage"]
 
 STAGES = ("teacher", "student", "finetune")
 DEPLOYED_GROUPS = ("prop", "grasp", "pred", "vis")
+#: [env] fields that say where the slots step, not what they do: a resume may change them.
+PLACEMENT_FIELDS = ("workers", "workers_backend", "address")
 
 
 @dataclass(frozen=True)
@@ -217,6 +219,9 @@ def train_stage(cfg: StageConfig, out: str | os.PathLike, resume: bool = False, 
         saved = json.loads((out / "config.json").read_text())
         now = json.loads(json.dumps(cfg.to_dict(), default=list))
         saved.pop("iterations", None), now.pop("iterations", None)  # a resume may extend the run
+        for d in (saved, now):  # ... or move to other workers (the same rollouts)
+            for f in PLACEMENT_FIELDS:
+                d.get("env", {}).pop(f, None)
         if saved != now:
             diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
             raise ValueError(f"{out}/config.json differs from this configuration in {diff}; resume with the same one")

@@ -1,8 +1,9 @@
 """A vectorised DOMM training environment in rsl-rl's ``VecEnv`` interface.
 
-``num_envs`` episode slots, split over ``workers`` processes (0: in this process), step
-together. Each slot is a :class:`~dynamoma.sim.env.DommEnv` per training setting (sharing
-one set of worlds), driven by an :class:`~dynamoma.agents.rl.RLAgent` whose policy is the
+``num_envs`` episode slots, split over ``workers`` workers (0: in this process) -- worker
+processes on this machine or Ray actors on a cluster (``workers_backend``,
+:mod:`dynamoma.train.env_workers`) -- step together. Each slot is a
+:class:`~dynamoma.sim.env.DommEnv` per training setting (sharing one set of worlds), driven by an :class:`~dynamoma.agents.rl.RLAgent` whose policy is the
 learner: the slot's base agent computes its targets, the learner's action (one row of the
 batch) is decoded onto them, the env steps, the reward (:mod:`dynamoma.train.rewards`)
 is computed, and a finished episode is reset at once (rsl-rl's convention).
@@ -11,7 +12,8 @@ Episodes are seeded: slot ``i``'s ``k``-th episode is global episode ``e = i + k
 num_envs``, with seed ``seed + e`` and setting ``settings[e % len(settings)]``; its object
 is the ``k``-th (cyclically) of the slot's share ``objects[i % n :: num_envs]`` (``n`` the
 number of objects), so all objects are trained on and each slot builds only the worlds
-of its share. The same ``seed`` gives the same episodes whatever ``workers`` is.
+of its share. The same ``seed`` gives the same episodes whatever ``workers`` and
+``workers_backend`` are.
 
 Observation groups (a ``TensorDict`` of flat float32 rows): those of
 :class:`~dynamoma.policy.features.FeatureBuilder` (``prop``, ``grasp``, ``pred``, ``vis``
@@ -23,13 +25,14 @@ marks the episodes cut at their step limit.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
+
+from dynamoma.train.env_workers import WORKERS_BACKENDS, start_workers
 
 __all__ = ["TrainEnvConfig", "DommVecEnv", "EnvSlots"]
 
@@ -42,9 +45,11 @@ OUTCOMES = ("held", "dropped", "not_lifted", "no_grip", "no_close")
 @dataclass(frozen=True)
 class TrainEnvConfig:
     """What the training episodes are: ``settings`` (DOMM presets), ``objects`` (a split
-    name or names), ``num_envs`` slots over ``workers`` processes, ``seed`` of the first
-    episode (training seeds start at 100,000: far from the benchmark's 0..199 and the
-    tuning seeds 1000..1049), ``episode_steps`` (the preset's limit if ``None``),
+    name or names), ``num_envs`` slots over ``workers`` workers (0: in this process) of
+    kind ``workers_backend`` (``"process"``: processes on this machine; ``"ray"``: Ray
+    actors, one CPU each, on the cluster at ``address``, else on a Ray instance started
+    on this machine), ``seed`` of the first episode (training seeds start at 100,000: far
+    from the benchmark's 0..199 and the tuning seeds 1000..1049), ``episode_steps`` (the preset's limit if ``None``),
     ``grasp_source``, ``privileged`` (add the teacher's group), ``scenario`` (field
     overrides applied to every preset, e.g. training simplifications)."""
 
@@ -57,10 +62,16 @@ class TrainEnvConfig:
     grasp_source: str = "annotations"
     privileged: bool = True
     scenario: dict = field(default_factory=dict)
+    workers_backend: str = "process"
+    address: str | None = None
 
     def __post_init__(self) -> None:
         if self.num_envs < 1 or self.workers < 0:
             raise ValueError(f"need num_envs >= 1 and workers >= 0, got {self.num_envs}, {self.workers}")
+        if self.workers_backend not in WORKERS_BACKENDS:
+            raise ValueError(f"workers_backend must be one of {list(WORKERS_BACKENDS)}, got {self.workers_backend!r}")
+        if self.address and self.workers_backend != "ray":
+            raise ValueError("address is the Ray cluster of the env's workers: give it with workers_backend = \"ray\"")
         if not self.settings:
             raise ValueError("TrainEnvConfig.settings is empty")
 
@@ -193,36 +204,6 @@ def _no_policy(features: dict) -> np.ndarray:
     raise RuntimeError("training slots take their actions from the learner")
 
 
-# ---------------------------------------------------------------------- worker processes
-def _worker(conn, cfg, policy_cfg, reward_cfg, indices) -> None:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-        slots = EnvSlots(cfg, policy_cfg, reward_cfg, indices)
-        conn.send(("ready", slots.dims, slots.horizon, slots.observations()))
-    except Exception as e:  # reported to the parent, which raises it
-        conn.send(("error", f"{type(e).__name__}: {e}"))
-        return
-    while True:
-        msg, payload = conn.recv()
-        if msg == "close":
-            break
-        try:
-            if msg == "step":
-                conn.send(("ok", slots.step(payload)))
-            elif msg == "restart":
-                conn.send(("ok", (slots.restart(payload), slots.counters())))
-            else:
-                raise ValueError(f"unknown message {msg!r}")
-        except Exception as e:
-            import traceback
-
-            conn.send(("error", traceback.format_exc()))
-            raise SystemExit(1) from e
-
-
 class DommVecEnv:
     """rsl-rl ``VecEnv`` over :class:`EnvSlots` (module docstring). ``policy_cfg``: a
     :class:`~dynamoma.policy.config.PolicyConfig`; ``reward_cfg``: a
@@ -241,27 +222,15 @@ class DommVecEnv:
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         w = min(cfg.workers, cfg.num_envs)
         self._chunks = [[int(i) for i in c] for c in np.array_split(np.arange(cfg.num_envs), max(w, 1))]
-        self._local: EnvSlots | None = None
-        self._conns = []
-        self._procs = []
-        if w == 0:
-            self._local = EnvSlots(cfg, policy_cfg, reward_cfg, self._chunks[0])
-            self.dims, self.horizon = self._local.dims, self._local.horizon
-            obs = [self._local.observations()]
-        else:
-            ctx = mp.get_context("forkserver")
-            for chunk in self._chunks:
-                parent, child = ctx.Pipe()
-                p = ctx.Process(target=_worker, args=(child, cfg, policy_cfg, reward_cfg, chunk), daemon=True)
-                p.start()
-                self._conns.append(parent)
-                self._procs.append(p)
-            obs = []
-            for c in self._conns:
-                msg = self._recv(c)
-                self.dims, self.horizon = msg[1], msg[2]
-                obs.append(msg[3])
-        self._obs = self._merge(obs)
+        factory = partial(EnvSlots, cfg, policy_cfg, reward_cfg)
+        self._workers = start_workers(cfg.workers_backend if w else None, factory, self._chunks, cfg.address)
+        try:
+            ready = self._workers.call("ready", [None] * len(self._chunks))
+        except BaseException:
+            self._workers.close()
+            raise
+        self.dims, self.horizon = ready[0][0], ready[0][1]
+        self._obs = self._merge([r[2] for r in ready])
         self.episodes = 0
         self.outcomes = {o: 0 for o in OUTCOMES}
         self._counters = {i: 0 for i in range(self.num_envs)}
@@ -286,16 +255,9 @@ class DommVecEnv:
 
     def restart_all(self, episodes: dict[int, int] | None = None) -> None:
         """End every episode now (not counted in the stats) and start the next ones."""
-        if self._local is not None:
-            parts, counters = [self._local.restart(episodes)], self._local.counters()
-        else:
-            for c in self._conns:
-                c.send(("restart", episodes))
-            replies = [self._recv(c)[1] for c in self._conns]
-            parts = [r[0] for r in replies]
-            counters = {k: v for r in replies for k, v in r[1].items()}
-        self._counters = counters
-        self._obs = self._merge(parts)
+        replies = self._workers.call("restart", [episodes] * len(self._chunks))
+        self._counters = {k: v for r in replies for k, v in r[1].items()}
+        self._obs = self._merge([r[0] for r in replies])
         self.episode_length_buf.zero_()
 
     def snapshot(self) -> dict:
@@ -306,14 +268,10 @@ class DommVecEnv:
         self.restart_all({int(k): int(v) for k, v in snap["counters"].items()})
         self.episodes, self.outcomes = int(snap["episodes"]), dict(snap["outcomes"])
 
-    def _recv(self, conn):
-        try:
-            msg = conn.recv()
-        except EOFError:
-            raise RuntimeError("a training-env worker died (see its traceback above)") from None
-        if msg[0] == "error":
-            raise RuntimeError(f"training-env worker failed:\n{msg[1]}")
-        return msg
+    def worker_pids(self) -> list[int]:
+        """The process id of each worker (this process's with ``workers = 0``; a Ray
+        actor's on its node)."""
+        return self._workers.pids()
 
     def _merge(self, parts: list[dict[str, np.ndarray]]):
         import torch
@@ -331,12 +289,7 @@ class DommVecEnv:
         a = actions.detach().cpu().numpy().astype(float)
         if not np.isfinite(a).all():
             raise ValueError("the learner produced a non-finite action")
-        if self._local is not None:
-            results = [self._local.step(a)]
-        else:
-            for c, chunk in zip(self._conns, self._chunks):
-                c.send(("step", a[chunk]))
-            results = [self._recv(c)[1] for c in self._conns]
+        results = self._workers.call("step", [a[chunk] for chunk in self._chunks])
         self._obs = self._merge([r[0] for r in results])
         rew = torch.from_numpy(np.concatenate([r[1] for r in results]).astype(np.float32))
         dones = torch.from_numpy(np.concatenate([r[2] for r in results]))
@@ -362,16 +315,10 @@ class DommVecEnv:
         return self._obs, rew, dones.to(torch.long), {"log": log, "time_outs": timeouts}
 
     def close(self) -> None:
-        for c in self._conns:
-            try:
-                c.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-        for p in self._procs:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
-        self._conns, self._procs = [], []
+        """Stop the workers (a Ray instance this env started too)."""
+        workers = getattr(self, "_workers", None)  # absent when __init__ failed early
+        if workers is not None:
+            workers.close()
 
     def __del__(self) -> None:
         try:

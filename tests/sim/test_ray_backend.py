@@ -33,15 +33,10 @@ def _by_trial(records):
 
 
 @pytest.fixture(scope="module")
-def ray_cluster():
-    """A fresh local Ray instance with two worker CPUs, shut down after this module."""
-    import ray
-
-    if ray.is_initialized():
-        ray.shutdown()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=128 * 1024**2,
-             log_to_driver=False)
-    # The stand-in episodes are not importable in Ray's workers: send them by value.
+def ray_cluster(local_ray):
+    """The module's local two-CPU Ray instance (conftest), with the stand-in episodes sent
+    by value: they are not importable in Ray's workers."""
+    ray = local_ray
     modules = [sys.modules[__name__], sys.modules[quick_episode.__module__]]
     for m in modules:
         ray.cloudpickle.register_pickle_by_value(m)
@@ -50,7 +45,6 @@ def ray_cluster():
     finally:
         for m in modules:
             ray.cloudpickle.unregister_pickle_by_value(m)
-        ray.shutdown()
 
 
 @needs_ray

@@ -1,14 +1,20 @@
-"""The vectorised training env and the stage runner: seeded, resumable, exact."""
+"""The vectorised training env and the stage runner: seeded, resumable, exact; the same
+rollouts in this process, in worker processes and in Ray actors; a dead worker raises."""
 
 import json
+import os
+import signal
+import threading
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
+from dynamoma import cli
 from dynamoma.policy.checkpoint import load_policy
 from dynamoma.policy.config import PolicyConfig
+from dynamoma.train.env_workers import WorkerError
 from dynamoma.train.rewards import RewardConfig
 from dynamoma.train.stages import StageConfig, train_stage
 from dynamoma.train.vec_env import DommVecEnv, TrainEnvConfig
@@ -30,16 +36,66 @@ def _rollout(cfg, steps=25, seed=0):
     return obs, torch.stack(rews), env.dims
 
 
-def test_same_seed_same_rollout_in_process_and_in_workers():
-    a_obs, a_rew, dims = _rollout(EASY)
-    b_obs, b_rew, _ = _rollout(replace(EASY, workers=1))
-    assert set(dims) == {"prop", "grasp", "pred", "privileged"}
+@pytest.fixture(scope="module")
+def in_process():
+    """The rollout of EASY stepped in this process: the reference of the worker kinds."""
+    return _rollout(EASY)
+
+
+def _assert_same_rollout(a, b):
+    (a_obs, a_rew, dims), (b_obs, b_rew, _) = a, b
     assert torch.equal(a_rew, b_rew)
     for x, y in zip(a_obs, b_obs):
         for g in dims:
             assert torch.equal(x[g], y[g]), g
+
+
+def test_same_seed_same_rollout_in_process_and_in_workers(in_process):
+    assert set(in_process[2]) == {"prop", "grasp", "pred", "privileged"}
+    _assert_same_rollout(in_process, _rollout(replace(EASY, workers=1)))
     c_obs, _, _ = _rollout(replace(EASY, seed=EASY.seed + 7))
-    assert not torch.equal(a_obs[1]["prop"], c_obs[1]["prop"])  # another seed, other episodes
+    assert not torch.equal(in_process[0][1]["prop"], c_obs[1]["prop"])  # another seed, other episodes
+
+
+def test_ray_actors_give_the_in_process_rollout(in_process, local_ray):
+    """Two Ray actors (one slot each) on a local two-CPU Ray instance; skipped without Ray."""
+    _assert_same_rollout(in_process, _rollout(replace(EASY, workers=2, workers_backend="ray")))
+
+
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_a_dead_worker_raises_instead_of_hanging(backend, request):
+    if backend == "ray":
+        request.getfixturevalue("local_ray")  # skipped without Ray
+    env = DommVecEnv(replace(EASY, workers=1, workers_backend=backend), PolicyConfig(), RewardConfig())
+    try:
+        (pid,) = env.worker_pids()
+        assert pid != os.getpid()
+        os.kill(pid, signal.SIGKILL)
+        raised: list[BaseException] = []
+
+        def step():
+            try:
+                env.step(torch.zeros(EASY.num_envs, 9))
+            except BaseException as exc:
+                raised.append(exc)
+
+        thread = threading.Thread(target=step, daemon=True)
+        thread.start()
+        thread.join(timeout=60)
+        assert not thread.is_alive(), "the step waited for a dead worker"
+        assert len(raised) == 1 and isinstance(raised[0], WorkerError), raised
+        assert "died" in str(raised[0]) and "worker 0" in str(raised[0])
+    finally:
+        env.close()
+
+
+def test_workers_backend_is_checked(tmp_path):
+    with pytest.raises(ValueError, match="workers_backend"):
+        replace(EASY, workers_backend="slurm")
+    with pytest.raises(ValueError, match="address"):
+        replace(EASY, address="auto")  # a cluster address with process workers
+    assert cli.main(["train-policy", "--stage", "teacher", "--address", "auto", "--out", str(tmp_path / "r")]) == 2
+    assert not (tmp_path / "r").exists()
 
 
 def _stage(iterations):
@@ -50,7 +106,9 @@ def _stage(iterations):
 def test_resume_reaches_the_uninterrupted_weights(tmp_path):
     full = train_stage(_stage(2), tmp_path / "full", progress=False)
     train_stage(_stage(1), tmp_path / "cut", progress=False)
-    resumed = train_stage(_stage(2), tmp_path / "cut", resume=True, progress=False)
+    # Continued in a worker process: where the slots step may change on a resume.
+    resumed = train_stage(replace(_stage(2), env=replace(EASY, workers=1)), tmp_path / "cut", resume=True,
+                          progress=False)
     assert full["iterations"] == resumed["iterations"] == 2
     a = load_policy(tmp_path / "full" / "policy.pt").model.state_dict()
     b = load_policy(tmp_path / "cut" / "policy.pt").model.state_dict()

@@ -1,0 +1,78 @@
+"""Predictor data collection on the backends of ``dynamoma.sim.backends``: a tiny
+collection gives the same files on a local two-CPU Ray instance as on the local backend;
+a failed episode is left out and listed, never silently dropped."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dynamoma import cli
+from dynamoma.predict.data import ARRAY_FIELDS, load_split
+from dynamoma.sim import runner
+from dynamoma.train import collect as collect_module
+from dynamoma.train.collect import CollectConfig, collect
+
+# Two short episodes on training objects, one on a test object; objects whose annotations
+# the other training tests build too.
+TINY = CollectConfig(settings=("frontal",), episodes={"train": 2, "val": 0, "test": 1}, episode_steps=80,
+                     frame_every=10, train_objects=("055_baseball",), test_objects=("017_orange",))
+
+
+def _files(folder):
+    return {split: load_split(folder / f"{split}.npz") for split in ("train", "test")}
+
+
+def test_ray_collects_the_local_sequences(local_ray, tmp_path):
+    local = collect(tmp_path / "local", TINY, workers=1, progress=False)
+    on_ray = collect(tmp_path / "ray", TINY, workers=2, backend="ray", progress=False)
+    assert local["backend"] == "local" and on_ray["backend"] == "ray"
+    assert local["failed"] == on_ray["failed"] == []
+    assert local["splits"] == on_ray["splits"] and "val" not in {p.stem for p in (tmp_path / "ray").iterdir()}
+    a, b = _files(tmp_path / "local"), _files(tmp_path / "ray")
+    assert len(a["train"].target) > 0 and len(a["test"].target) > 0  # the episodes made frames
+    for split in a:
+        assert a[split].meta == b[split].meta
+        for k in ARRAY_FIELDS:
+            np.testing.assert_array_equal(getattr(a[split], k), getattr(b[split], k), err_msg=f"{split} {k}")
+    assert sorted(set(a["train"].seed)) == [100000, 100001] and list(set(a["test"].seed)) == [300000]
+
+
+def _fake_episode(env, cfg, seed):
+    """Frames without a simulator: two per episode, numbered by the seed; seed 100001 fails."""
+    if seed == 100001:
+        raise RuntimeError("the episode broke")
+    n, H, M = 2, cfg.history_len, cfg.max_candidates
+    return {"times": np.full((n, H), float(seed)), "grasps": np.zeros((n, H, 9), np.float32),
+            "object_poses": np.zeros((n, H, 9), np.float32), "camera_poses": np.zeros((n, H, 9), np.float32),
+            "candidates": np.zeros((n, M, 10), np.float32), "candidates_mask": np.zeros((n, M), bool),
+            "target": np.zeros((n, cfg.horizon, 9), np.float32), "step": np.arange(n, dtype=np.int32),
+            "object_name": env.object_name}
+
+
+def test_a_failed_episode_is_left_out_and_listed(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(collect_module, "collect_episode", _fake_episode)
+    monkeypatch.setattr(runner, "cached_env", lambda *args: SimpleNamespace(object_name="055_baseball"))
+    cfg = CollectConfig(settings=("frontal",), episodes={"train": 3, "val": 0, "test": 0},
+                        train_objects=("055_baseball",))
+    summary = collect(tmp_path, cfg, progress=False)
+    assert [(f["split"], f["seed"]) for f in summary["failed"]] == [("train", 100001)]
+    assert summary["failed"][0]["error"] == "RuntimeError: the episode broke"
+    train = load_split(tmp_path / "train.npz")
+    assert sorted(set(train.seed)) == [100000, 100002] and list(train.episode) == [0, 0, 1, 1]
+    assert json.loads((tmp_path / "summary.json").read_text())["failed"] == summary["failed"]
+    # The command says so and exits with 1.
+    code = cli.main(["collect", "--out", str(tmp_path / "cli"), "--setting", "frontal", "--train", "3", "--val",
+                     "0", "--test", "0", "--train-objects", "055_baseball"])
+    assert code == 1 and "seed 100001 failed" in capsys.readouterr().err
+
+
+def test_collect_checks_its_backend_flags(tmp_path):
+    assert cli.main(["collect", "--out", str(tmp_path), "--address", "auto"]) == 2
+    assert cli.main(["collect", "--out", str(tmp_path), "--workers", "0"]) == 2
+    with pytest.raises(ValueError, match="backend"):
+        collect(tmp_path, TINY, backend="slurm", progress=False)
+    assert not any(tmp_path.iterdir())
