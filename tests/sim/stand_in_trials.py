@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -69,3 +70,24 @@ class DieEveryTry(Tries):
         if (controller, seed) == self.victim:
             os.kill(os.getpid(), signal.SIGKILL)
         return self.episode(scenario, controller, seed, *args)
+
+
+def kill_the_victim(folder: Path, timeout: float = 60.0) -> tuple[threading.Thread, list[int]]:
+    """Start a thread that waits (at most ``timeout`` s) for :class:`HangOnFirstTry`'s
+    ``victim.pid`` in ``folder`` and kills that process (``kill -9``, from outside,
+    mid-trial); the thread and the list it appends the killed PID to."""
+    killed: list[int] = []
+
+    def killer() -> None:
+        pid_file = folder / "victim.pid"
+        deadline = time.monotonic() + timeout
+        while not pid_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if pid_file.exists():
+            pid = int(pid_file.read_text())
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    thread = threading.Thread(target=killer, daemon=True)
+    thread.start()
+    return thread, killed

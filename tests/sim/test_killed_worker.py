@@ -5,9 +5,6 @@ and recorded as failed when that worker dies too."""
 from __future__ import annotations
 
 import multiprocessing
-import os
-import signal
-import threading
 import time
 from pathlib import Path
 
@@ -15,7 +12,7 @@ from dynamoma.sim.backends import LOCAL_TRIAL_RETRIES
 from dynamoma.sim.records import load_records, trial_key
 from dynamoma.sim.runner import run_benchmark
 from dynamoma.sim.scenarios import preset
-from stand_in_trials import DieEveryTry, HangOnFirstTry, paused_episode
+from stand_in_trials import DieEveryTry, HangOnFirstTry, kill_the_victim, paused_episode
 
 RUN = dict(settings=["frontal"], controllers=["reactive", "kf"], trials=4, grasp_source="annotations",
            progress=False, workers=2)
@@ -25,20 +22,7 @@ PLAN = sorted((c, "frontal", s) for c in RUN["controllers"] for s in range(RUN["
 def test_a_worker_killed_mid_trial_costs_a_retry_not_the_run(tmp_path):
     victim = ("kf", 1)
     episode = HangOnFirstTry(tmp_path, victim, paused_episode)
-    killed: list[int] = []
-
-    def killer():  # kill -9 the worker that runs the victim trial, from outside, mid-trial
-        pid_file = tmp_path / "victim.pid"
-        deadline = time.monotonic() + 60
-        while not pid_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if pid_file.exists():
-            pid = int(pid_file.read_text())
-            os.kill(pid, signal.SIGKILL)
-            killed.append(pid)
-
-    thread = threading.Thread(target=killer, daemon=True)
-    thread.start()
+    thread, killed = kill_the_victim(tmp_path)
     t0 = time.monotonic()
     payload = run_benchmark(**RUN, out=tmp_path / "k.jsonl", episode_fn=episode)
     thread.join(timeout=5)

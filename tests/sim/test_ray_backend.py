@@ -6,10 +6,7 @@ Skipped where Ray (the ``cluster`` extra) is not installed."""
 from __future__ import annotations
 
 import importlib.util
-import os
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,7 +17,7 @@ from dynamoma.sim.backends import RAY_TASK_RETRIES, make_backend
 from dynamoma.sim.records import load_records, trial_key
 from dynamoma.sim.runner import BenchmarkInterrupted, run_benchmark
 from dynamoma.sim.scenarios import preset
-from stand_in_trials import DieEveryTry, HangOnFirstTry, quick_episode
+from stand_in_trials import DieEveryTry, HangOnFirstTry, kill_the_victim, quick_episode
 
 HAVE_RAY = importlib.util.find_spec("ray") is not None
 needs_ray = pytest.mark.skipif(not HAVE_RAY, reason="Ray is not installed (optional extra: pip install -e '.[cluster]')")
@@ -70,20 +67,7 @@ def test_ray_gives_the_local_records_trial_by_trial(ray_cluster, tmp_path):
 def test_a_worker_killed_mid_trial_loses_only_that_trial_which_is_retried(ray_cluster, tmp_path):
     victim = ("kf", 1)
     episode = HangOnFirstTry(tmp_path, victim)
-    killed: list[int] = []
-
-    def killer():  # kill the worker that runs the victim trial, from outside, mid-trial
-        pid_file = tmp_path / "victim.pid"
-        deadline = time.monotonic() + 60
-        while not pid_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if pid_file.exists():
-            pid = int(pid_file.read_text())
-            os.kill(pid, signal.SIGKILL)
-            killed.append(pid)
-
-    thread = threading.Thread(target=killer, daemon=True)
-    thread.start()
+    thread, killed = kill_the_victim(tmp_path)
     run = dict(settings=["frontal"], controllers=["reactive", "kf"], trials=3, grasp_source="annotations",
                progress=False)
     t0 = time.monotonic()
