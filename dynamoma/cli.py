@@ -16,6 +16,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 
+def _names(text: str, flag: str) -> tuple[str, ...]:
+    """The comma-separated names of option ``flag``; ``ValueError`` on an empty one."""
+    items = tuple(x.strip() for x in text.split(","))
+    if any(not x for x in items):
+        raise ValueError(f"{flag}: give comma-separated names, got {text!r}")
+    return items
+
 def _info(args: argparse.Namespace) -> int:
     from dynamoma.kinematics import RobotModel
 
@@ -246,17 +253,11 @@ def _add_backend_args(s: argparse.ArgumentParser, job: str) -> None:
 def _soak(args: argparse.Namespace) -> int:
     from dynamoma.sim.soak import SoakConfig, run_soak
 
-    def names(text: str, flag: str) -> tuple[str, ...]:
-        items = tuple(x.strip() for x in text.split(","))
-        if not items or any(not x for x in items):
-            raise ValueError(f"{flag}: give comma-separated names, got {text!r}")
-        return items
-
     cfg = SoakConfig(
         episodes=args.episodes, workers=args.workers, seed=args.seed, grasp_source=args.grasp_source,
         episode_steps=args.episode_steps, every=args.every, warmup=args.warmup, bound_mb=args.bound_mb,
-        cache_dir=args.cache, **({"settings": names(args.setting, "--setting")} if args.setting else {}),
-        **({"controllers": names(args.controller, "--controller")} if args.controller else {}),
+        cache_dir=args.cache, **({"settings": _names(args.setting, "--setting")} if args.setting else {}),
+        **({"controllers": _names(args.controller, "--controller")} if args.controller else {}),
     )
     from dynamoma.agents import AGENTS
     from dynamoma.sim.scenarios import preset
@@ -364,12 +365,9 @@ def _report(args: argparse.Namespace) -> int:
     def names(text: str | None, flag: str) -> list[str] | None:
         if text is None:
             return None
-        items = [x.strip() for x in text.split(",")]
-        if flag == "--ablation" and [x.lower() for x in items] == ["none"]:
+        if flag == "--ablation" and text.strip().lower() == "none":
             return []
-        if not items or any(not x for x in items):
-            raise ValueError(f"{flag}: give comma-separated names, got {text!r}")
-        return items
+        return list(_names(text, flag))
 
     comparisons = None
     if args.pairs is not None:
