@@ -11,7 +11,10 @@ grasp:
    robot sweeps its view left and right of where it faces, ever wider (``search_rate``
    rad/s, ``search_period`` s, from ``search_start`` rad wide to the full width within
    ``search_grow`` s), the gripper pitched up by ``search_pitch`` rad so the camera sees
-   high as well as low; once lost, it turns toward where it was last seen.
+   high as well as low; once lost, it turns toward where it was last seen and sweeps
+   about that bearing in the same way (``search_gain`` 1/s: how fast the heading follows
+   the sweep), the gripper pitched toward the height where it was seen (at most
+   ``search_pitch_max`` rad up or down).
 2. Until a grasp exists, approach the object: tcp target at a stand-off in front of it
    (approach axis horizontal, from the robot toward the object), camera gazing at it.
 3. Once a grasp exists (the fused ``g_cur``, kept in the object's frame and moved with
@@ -222,6 +225,8 @@ class GraspAgent:
         search_start: float = 0.15,
         search_grow: float = 6.0,
         search_pitch: float = 0.3,
+        search_gain: float = 3.0,
+        search_pitch_max: float = 0.6,
         velocity_filter: float = 0.1,
         lead_fade: bool = True,
     ) -> None:
@@ -234,11 +239,12 @@ class GraspAgent:
         self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance
         self.velocity_filter, self.search_period = velocity_filter, search_period
         self.search_start, self.search_grow, self.search_pitch = search_start, search_grow, search_pitch
+        self.search_gain, self.search_pitch_max = search_gain, search_pitch_max
         full = search_rate * search_period / (2 * np.pi) if search_period > 0 else -1.0
-        if not (search_period > 0 and search_grow > 0 and 0 <= search_start <= full):
+        if not (search_period > 0 and search_grow > 0 and 0 <= search_start <= full and search_gain > 0):
             raise ValueError(
                 f"search: need search_period > 0 (got {search_period}), search_grow > 0 (got {search_grow}) and "
-                f"0 <= search_start <= the full amplitude search_rate * search_period / 2 pi (got {search_start})")
+                f"0 <= search_start <= the full amplitude search_rate * search_period / 2 pi (got {search_start}) and search_gain > 0 (got {search_gain})")
         self.lead_fade = lead_fade
         self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
@@ -266,6 +272,7 @@ class GraspAgent:
         self.last_g_star: np.ndarray | None = None
         self.last_trajectory: np.ndarray | None = None
         self.last_rule_close = False
+        self._lost_since: float | None = None  # when the search for a lost object began
 
     # ------------------------------------------------------------------ estimates
     def current_grasp(self, obs: dict, T_obj: np.ndarray) -> np.ndarray | None:
@@ -415,29 +422,35 @@ class GraspAgent:
         return {"tcp_target": target, "base_command": np.zeros(2), "close": True}
 
     def _search(self, obs: dict) -> dict:
-        """No estimate of the object: sweep the view (it has never been seen) or turn in
-        place toward where it was last seen; the tcp keeps its place relative to the base,
-        its approach axis ahead and pitched up by ``search_pitch``."""
+        """No estimate of the object: sweep the view about the start heading (it has never
+        been seen) or about the bearing where it was last seen; the tcp keeps its place
+        relative to the base, its approach axis ahead and pitched up by ``search_pitch``."""
         self._history.clear()
         self.close_rule.reset()
         last = self.tracker.last_seen
         q = np.asarray(obs["q"], float)
+        t = float(obs["time"][0])
         if last is None:
-            # Never seen: sweep the view left and right of the start heading, a cycle
-            # every search_period s, the yaw amplitude growing from search_start rad to
-            # search_rate * period / 2 pi within search_grow s: look first where the
-            # robot faces, where a small object comes into view late.
-            t = float(obs["time"][0])
-            w = 2.0 * np.pi / self.search_period
-            a_max = self.search_rate / w
-            a = min(a_max, self.search_start + (a_max - self.search_start) * t / self.search_grow)
-            da = (a_max - self.search_start) / self.search_grow if a < a_max else 0.0
-            omega = float(a * w * np.cos(w * t) + da * np.sin(w * t))
+            # Never seen: look first where the robot faces, where a small object comes
+            # into view late.
+            omega = self._sweep(t)[1]
+            pitch = self.search_pitch
         else:
+            # Lost: turn toward where it was last seen and sweep about that bearing, ever
+            # wider (it has moved on since: staring at the spot does not find it again).
+            if self._lost_since is None or self.last_mode != "search":
+                self._lost_since = t
             c, s = np.cos(q[2]), np.sin(q[2])
             d = last[:3, 3] - np.r_[q[:2], 0.0]
             bearing = np.arctan2(-s * d[0] + c * d[1], c * d[0] + s * d[1])
-            omega = float(np.sign(bearing) * self.search_rate) if abs(bearing) > 0.05 else 0.0
+            theta, dtheta = self._sweep(t - self._lost_since)
+            err = (bearing + theta + np.pi) % (2.0 * np.pi) - np.pi
+            omega = float(np.clip(self.search_gain * err + dtheta, -self.search_rate, self.search_rate))
+            # Look toward the height where it was seen: a tcp left high by the approach,
+            # pitched up, looks over an object below it.
+            p_tcp = np.asarray(obs["tcp_pose"], float)[:3, 3]
+            dz, dxy = last[2, 3] - p_tcp[2], float(np.hypot(*(last[:2, 3] - p_tcp[:2])))
+            pitch = float(np.clip(np.arctan2(dz, max(dxy, 0.3)), -self.search_pitch_max, self.search_pitch_max))
         # The tcp turned with the base by this step's yaw (omega over one control period),
         # its approach axis ahead, pitched up by search_pitch, fingers closing
         # horizontally: the wrist camera (above the gripper, tilted toward its axis) then
@@ -446,12 +459,23 @@ class GraspAgent:
         base = make_transform(so3_exp([0.0, 0.0, q[2]]), np.r_[q[:2], 0.0])
         target = base @ Rz @ invert_transform(base) @ np.asarray(obs["tcp_pose"], float)
         c, s = np.cos(q[2] + omega * SEARCH_STEP), np.sin(q[2] + omega * SEARCH_STEP)
-        cp, sp = np.cos(self.search_pitch), np.sin(self.search_pitch)
+        cp, sp = np.cos(pitch), np.sin(pitch)
         z = np.array([c * cp, s * cp, sp])
         y = np.array([-s, c, 0.0])
         target[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
         self.last_target = target
         return {"tcp_target": target, "base_command": np.array([0.0, omega]), "close": False}
+
+    def _sweep(self, tau: float) -> tuple[float, float]:
+        """Yaw offset (rad) of the search sweep ``tau`` s into a search, and its rate
+        (rad/s): a cycle every ``search_period`` s, the amplitude growing from
+        ``search_start`` rad to ``search_rate * search_period / 2 pi`` within
+        ``search_grow`` s."""
+        w = 2.0 * np.pi / self.search_period
+        a_max = self.search_rate / w
+        a = min(a_max, self.search_start + (a_max - self.search_start) * tau / self.search_grow)
+        da = (a_max - self.search_start) / self.search_grow if a < a_max else 0.0
+        return float(a * np.sin(w * tau)), float(a * w * np.cos(w * tau) + da * np.sin(w * tau))
 
     def override_close(self, close: bool, t: float) -> None:
         """Make the close decision of the last :meth:`act` ``close`` (a policy overriding
