@@ -335,7 +335,15 @@ def _train_policy(args: argparse.Namespace) -> int:
     env_over = {"workers_backend": args.workers_backend, "address": args.address}
     if any(v is not None for v in env_over.values()):
         cfg = replace(cfg, env=replace(cfg.env, **{k: v for k, v in env_over.items() if v is not None}))
-    out = args.out or f"out/policy/{cfg.stage}"
+    if args.variant:
+        from dynamoma.policy.variants import variant_policy
+
+        try:
+            cfg = replace(cfg, policy=variant_policy(args.variant, cfg.policy))
+        except ValueError as exc:
+            print(f"dynamoma train-policy: error: {exc}", file=sys.stderr)
+            return 2
+    out = args.out or (f"out/policy/{args.variant}/{cfg.stage}" if args.variant else f"out/policy/{cfg.stage}")
     try:
         summary = train_stage(cfg, out, resume=args.resume)
     except BackendUnavailable as exc:  # workers_backend "ray" without Ray installed
@@ -617,6 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--iterations", type=int, help="training iterations (overrides the config)")
     s.add_argument("--seed", type=int, help="seed (overrides the config)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    s.add_argument("--variant", help="train this baseline or ablation (dynamoma.policy.variants: its base agent and "
+                   "observation groups replace the config's; default --out out/policy/VARIANT/STAGE)")
     s.add_argument("--workers-backend", choices=["process", "ray"],
                    help="where the env's workers step (overrides [env] workers_backend): process (default) or ray "
                    "(Ray actors; pip install -e '.[cluster]')")

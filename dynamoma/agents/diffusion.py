@@ -92,3 +92,19 @@ class DynamomaAgent(GraspAgent):
         if not self._history:  # no grasp: the history restarts when one appears
             self._obs_buffer.clear()
         return out
+
+
+class DynamomaVanillaAgent(DynamomaAgent):
+    """The same agent with the vanilla-diffusion predictor (full noise schedule, no
+    anchors: the shipped ``dynamoma/predict/weights/vanilla.pt``), the paper's Tab. 2
+    ablation."""
+
+    name = "dynamoma-vanilla"
+
+    def __init__(self, checkpoint: str | Path | None = None, **kwargs) -> None:
+        if checkpoint is None and kwargs.get("predictor") is None:
+            from dynamoma.predict.diffusion import WEIGHTS_DIR
+
+            checkpoint = WEIGHTS_DIR / "vanilla.pt"
+        super().__init__(checkpoint=checkpoint, **kwargs)
+

@@ -273,6 +273,7 @@ class GraspAgent:
         self.last_trajectory: np.ndarray | None = None
         self.last_rule_close = False
         self._lost_since: float | None = None  # when the search for a lost object began
+        self.last_object: np.ndarray | None = None  # the tracker's estimate (4x4, world)
 
     # ------------------------------------------------------------------ estimates
     def current_grasp(self, obs: dict, T_obj: np.ndarray) -> np.ndarray | None:
@@ -312,7 +313,7 @@ class GraspAgent:
             self.tcp_velocity += (v - self.tcp_velocity) * min(1.0, h / self.velocity_filter)
         self._tcp_prev = (t, T_tcp[:3, 3].copy())
         self._openings.append(float(obs["q"][-1]))
-        T_obj = self.tracker.update(obs)
+        T_obj = self.last_object = self.tracker.update(obs)
         self.last_g_cur = self.last_g_star = self.last_trajectory = None
         self.last_rule_close = False
         self.last_mode = self.phase

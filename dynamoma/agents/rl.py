@@ -25,7 +25,7 @@ from dynamoma.policy.actions import ActionDecoder
 from dynamoma.policy.config import PolicyConfig
 from dynamoma.policy.features import BaseState, FeatureBuilder
 
-__all__ = ["RLAgent", "base_state"]
+__all__ = ["RLAgent", "base_state", "variant_agents"]
 
 
 def base_state(agent: GraspAgent, obs: dict) -> BaseState:
@@ -34,10 +34,12 @@ def base_state(agent: GraspAgent, obs: dict) -> BaseState:
     pred = getattr(agent, "last_prediction", None)
     if pred is not None and getattr(pred, "confidences", None) is not None:
         conf = np.asarray(pred.confidences, float)
+    T_obj = agent.last_object
     return BaseState(
         phase=agent.last_mode, g_cur=agent.last_g_cur, g_star=agent.last_g_star,
         trajectory=agent.last_trajectory, alpha=float(agent.last_alpha), rule_close=bool(agent.last_rule_close),
         confidences=conf, object_age=float(np.asarray(obs["object_age"]).reshape(-1)[0]),
+        object_position=None if T_obj is None else T_obj[:3, 3], object_velocity=agent.tracker.velocity,
     )
 
 
@@ -51,8 +53,9 @@ class RLAgent:
         if policy is None:
             from dynamoma.policy.checkpoint import load_policy
 
-            policy = load_policy(checkpoint)
+            policy = load_policy(checkpoint if checkpoint is not None else self.default_checkpoint())
             config = config or policy.config
+            self._check_variant(policy.config, checkpoint)
         self.policy = policy
         self.config = config or PolicyConfig()
         self.base = base or make_agent(self.config.base)
@@ -61,6 +64,27 @@ class RLAgent:
         self.last_features: dict[str, np.ndarray] | None = None
         self.last_action: np.ndarray | None = None
         self.last_base_action: dict | None = None
+
+    @classmethod
+    def default_checkpoint(cls) -> Path:
+        """The weights this agent loads without ``checkpoint``: ``$DYNAMOMA_POLICY`` or the
+        shipped ``dynamoma_rl.pt`` for ``dynamoma-rl``, the variant's shipped file for the
+        others (:func:`dynamoma.policy.variants.variant_weights`)."""
+        from dynamoma.policy.checkpoint import default_policy_path
+        from dynamoma.policy.variants import variant_weights
+
+        return default_policy_path() if cls.name == RLAgent.name else variant_weights(cls.name)
+
+    def _check_variant(self, config: PolicyConfig, checkpoint) -> None:
+        """A variant's agent refuses weights trained as another variant."""
+        from dynamoma.policy.variants import variant_policy
+
+        if type(self) is RLAgent:
+            return
+        want = variant_policy(self.name, config)
+        if (config.base, config.observation) != (want.base, want.observation):
+            raise ValueError(f"{checkpoint or self.default_checkpoint()}: trained with base {config.base!r} and "
+                             f"{config.observation}, not as the {self.name!r} variant ({want.base!r}, {want.observation})")
 
     def reset(self) -> None:
         self.base.reset()
@@ -100,3 +124,13 @@ class RLAgent:
     @property
     def horizon(self) -> int:
         return self.base.horizon
+
+
+def variant_agents() -> dict[str, type[RLAgent]]:
+    """One agent class per policy variant other than ``dynamoma-rl`` (same behaviour, its
+    own default weights)."""
+    from dynamoma.policy.variants import VARIANTS
+
+    return {name: type(f"RLAgent[{name}]", (RLAgent,), {"name": name, "__doc__": f"The {name!r} policy variant."})
+            for name in VARIANTS if name != RLAgent.name}
+

@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 __all__ = ["BASES", "ActionConfig", "ObservationConfig", "NetworkConfig", "PolicyConfig"]
 
 #: Hand-written agents a policy can act on (none of them reads ground truth).
-BASES = ("reactive", "lin", "kf", "dynamoma")
+BASES = ("reactive", "lin", "kf", "dynamoma", "dynamoma-vanilla")
 
 
 @dataclass(frozen=True)
@@ -17,7 +17,9 @@ class ObservationConfig:
     """Which parts of the paper's state the policy sees (each can be switched off for the
     ablations): ``prop`` (S_prop), ``grasp`` (S_grasp, the fused grasp set), ``pred``
     (S_pred, the predictor's selected trajectory, ``g_cur``, ``g*`` and the confidences),
-    ``vis`` (S_vis, the wrist depth, camera mode only). ``n_grasps`` rows of the fused set
+    ``vis`` (S_vis, the wrist depth, camera mode only), ``object`` (the tracked object's
+    position and velocity only: the reachability state of the ReachMM baseline; off by
+    default). ``n_grasps`` rows of the fused set
     are used (the fusion's top ones); ``depth_size`` is the (height, width) the depth is
     pooled to; ``max_age`` (s) clips the staleness inputs; ``n_modes`` confidence inputs
     (0 for single-mode predictors such as the Kalman filter)."""
@@ -26,13 +28,14 @@ class ObservationConfig:
     grasp: bool = True
     pred: bool = True
     vis: bool = False
+    object: bool = False
     n_grasps: int = 16
     depth_size: tuple[int, int] = (12, 20)
     max_age: float = 2.0
     n_modes: int = 0
 
     def __post_init__(self) -> None:
-        if not (self.prop or self.grasp or self.pred or self.vis):
+        if not (self.prop or self.grasp or self.pred or self.vis or self.object):
             raise ValueError("ObservationConfig: switch on at least one input")
         if self.n_grasps < 1 or self.n_modes < 0 or min(self.depth_size) < 1 or not self.max_age > 0:
             raise ValueError("ObservationConfig: n_grasps >= 1, n_modes >= 0, depth_size >= 1, max_age > 0")
@@ -82,8 +85,9 @@ class NetworkConfig:
 @dataclass(frozen=True)
 class PolicyConfig:
     """The policy: ``base`` names the hand-written agent whose targets the residuals act on
-    (and whose prediction is S_pred: ``dynamoma`` the diffusion predictor, ``kf``, ``lin``,
-    or ``reactive`` = none)."""
+    (and whose prediction is S_pred: ``dynamoma`` the diffusion predictor,
+    ``dynamoma-vanilla`` the vanilla-diffusion one, ``kf``, ``lin``, or ``reactive`` =
+    none)."""
 
     base: str = "kf"
     observation: ObservationConfig = field(default_factory=ObservationConfig)

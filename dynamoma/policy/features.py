@@ -16,7 +16,10 @@ NaN. Each group is a flat float32 vector, so any MLP (and rsl-rl's models) can r
 * ``pred``: the predicted trajectory (``horizon`` x 9), ``g_cur`` (9), ``g*`` (9),
   ``alpha`` (1), the close rule's vote (1) and ``n_modes`` confidences;
 * ``vis``: the wrist depth average-pooled to ``depth_size`` (m, 0 = no return), camera
-  mode only.
+  mode only;
+* ``object`` (:data:`OBJECT_DIM`): the tracked object's position relative to the tcp (3)
+  and its velocity (3, m/s), base axes, and whether an estimate exists (1): the
+  reachability state of the ReachMM baseline, with no grasp and no prediction.
 """
 
 from __future__ import annotations
@@ -28,12 +31,13 @@ import numpy as np
 from dynamoma.kinematics.rotations import matrix_to_r6, r6_to_matrix
 from dynamoma.policy.config import ObservationConfig
 
-__all__ = ["PHASES", "PROP_DIM", "BaseState", "FeatureBuilder", "base_frame"]
+__all__ = ["OBJECT_DIM", "PHASES", "PROP_DIM", "BaseState", "FeatureBuilder", "base_frame"]
 
 #: Phases of the hand-written agent (one-hot in ``prop``).
 PHASES = ("search", "approach", "closing", "lift", "reopen")
 PROP_DIM = 3 + 6 + 2 + 6 + 1 + len(PHASES) + 3
 GRASP_ROW = 11
+OBJECT_DIM = 7
 _N_ARM = 6
 
 
@@ -43,7 +47,8 @@ class BaseState:
     :data:`PHASES`), ``g_cur`` (9) and ``g_star`` (9) or ``None`` without a grasp, the
     predicted ``trajectory`` (horizon x 9) or ``None``, ``alpha``, ``rule_close`` (the close
     rule's decision), ``confidences`` (K) or ``None``, ``object_age`` (s, inf before any
-    sighting)."""
+    sighting), ``object_position`` (3, the tracker's estimate now) or ``None`` and
+    ``object_velocity`` (3, m/s)."""
 
     phase: str = "search"
     g_cur: np.ndarray | None = None
@@ -53,6 +58,8 @@ class BaseState:
     rule_close: bool = False
     confidences: np.ndarray | None = None
     object_age: float = float("inf")
+    object_position: np.ndarray | None = None
+    object_velocity: np.ndarray | None = None
 
 
 def base_frame(q: np.ndarray) -> np.ndarray:
@@ -95,6 +102,8 @@ class FeatureBuilder:
             d["pred"] = self.horizon * 9 + 9 + 9 + 2 + c.n_modes
         if c.vis:
             d["vis"] = c.depth_size[0] * c.depth_size[1]
+        if c.object:
+            d["object"] = OBJECT_DIM
         return d
 
     # ------------------------------------------------------------------ building
@@ -138,6 +147,12 @@ class FeatureBuilder:
             ])
         if c.vis:
             out["vis"] = _pool_depth(obs.get("depth"), c.depth_size)
+        if c.object:
+            if base.object_position is None:
+                out["object"] = np.zeros(OBJECT_DIM)
+            else:
+                v = np.zeros(3) if base.object_velocity is None else np.asarray(base.object_velocity, float)
+                out["object"] = np.concatenate([R_bw @ (np.asarray(base.object_position, float) - p_tcp), R_bw @ v, [1.0]])
         for k, v in out.items():
             if not np.isfinite(v).all():
                 raise ValueError(f"policy feature group {k!r} is not finite (bad observation or base state)")

@@ -7,7 +7,7 @@
   max-pooled under their mask (an empty set gives zeros);
 * a small CNN of the ``vis`` group (the pooled wrist depth), trained with the policy.
 
-Every other group (``prop``, ``pred``, ``privileged``) is concatenated and normalised with
+Every other group (``prop``, ``pred``, ``object``, ``privileged``) is concatenated and normalised with
 running statistics (rsl-rl's ``EmpiricalNormalization``); the grasp rows are normalised
 per feature over the valid rows. The statistics live in the module's buffers, so they are
 saved with the weights. The last layer starts at zero, so an untrained policy outputs a

@@ -39,7 +39,7 @@ from dynamoma.train.vec_env import TrainEnvConfig
 __all__ = ["PLACEMENT_FIELDS", "STAGES", "PPOConfig", "StageConfig", "load_stage_config", "train_stage"]
 
 STAGES = ("teacher", "student", "finetune")
-DEPLOYED_GROUPS = ("prop", "grasp", "pred", "vis")
+DEPLOYED_GROUPS = ("prop", "grasp", "pred", "vis", "object")
 #: [env] fields that say where the slots step, not what they do: a resume may change them.
 PLACEMENT_FIELDS = ("workers", "workers_backend", "address")
 
