@@ -241,10 +241,12 @@ class GraspAgent:
         self.search_start, self.search_grow, self.search_pitch = search_start, search_grow, search_pitch
         self.search_gain, self.search_pitch_max = search_gain, search_pitch_max
         full = search_rate * search_period / (2 * np.pi) if search_period > 0 else -1.0
-        if not (search_period > 0 and search_grow > 0 and 0 <= search_start <= full and search_gain > 0):
+        if not (search_period > 0 and search_grow > 0 and 0 <= search_start <= full and search_gain > 0
+                and 0 <= search_pitch_max <= np.pi / 2):
             raise ValueError(
-                f"search: need search_period > 0 (got {search_period}), search_grow > 0 (got {search_grow}) and "
-                f"0 <= search_start <= the full amplitude search_rate * search_period / 2 pi (got {search_start}) and search_gain > 0 (got {search_gain})")
+                f"search: need search_period > 0 (got {search_period}), search_grow > 0 (got {search_grow}), "
+                f"0 <= search_start <= the full amplitude search_rate * search_period / 2 pi (got {search_start}), "
+                f"search_gain > 0 (got {search_gain}) and 0 <= search_pitch_max <= pi / 2 (got {search_pitch_max})")
         self.lead_fade = lead_fade
         self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)

@@ -31,11 +31,13 @@ def _static(steps=400, objects=OBJECTS):
 
 
 def _agent(name):
-    """An agent by name; ``dynamoma-rl`` with a fixed small residual (no trained weights)."""
-    if name == "dynamoma-rl":
-        from dynamoma.agents.rl import RLAgent
+    """An agent by name; the policy and its variants with a fixed small residual (the test
+    needs no trained weights)."""
+    from dynamoma.agents.rl import RLAgent
+    from dynamoma.policy.variants import variant_policy
 
-        return RLAgent(policy=lambda f: np.full(9, 0.1))
+    if issubclass(AGENTS[name], RLAgent):
+        return AGENTS[name](policy=lambda f: np.full(9, 0.1), config=variant_policy(name))
     return make_agent(name)
 
 
@@ -151,7 +153,8 @@ def test_every_controller_runs_closed_loop(cache, setting):
 
 
 def test_bad_search_parameters_are_refused():
-    for bad in (dict(search_grow=0.0), dict(search_period=-1.0), dict(search_start=5.0), dict(search_start=-0.1)):
+    for bad in (dict(search_grow=0.0), dict(search_period=-1.0), dict(search_start=5.0), dict(search_start=-0.1),
+                dict(search_gain=0.0), dict(search_pitch_max=-0.1)):
         with pytest.raises(ValueError, match="search"):
             make_agent("kf", **bad)
 
