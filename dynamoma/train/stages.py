@@ -327,10 +327,17 @@ def _write_curve(out: Path, stage: str, curve: list[dict]) -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         return
+    from dynamoma.sim.runner import wilson_interval
+
     x = [c["env_steps"] for c in curve]
+    rate = np.array([c.get("hold_rate", np.nan) for c in curve], float)
+    n = [int(c.get("episodes", 0)) for c in curve]
+    # 95 % Wilson interval of each window's rate (a window holds some tens of episodes)
+    ci = np.array([wilson_interval(int(round(r * k)), k) if k and np.isfinite(r) else (np.nan, np.nan)
+                   for r, k in zip(rate, n)])
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    ax[0].plot(x, [c.get("hold_rate", np.nan) for c in curve], marker=".")
-    ax[0].set(xlabel="env steps", ylabel="HoldSR (episodes ended)", title=f"{stage}: HoldSR", ylim=(0, 1))
+    ax[0].errorbar(x, rate, yerr=np.abs(ci.T - rate), marker=".", capsize=2)
+    ax[0].set(xlabel="env steps", ylabel="HoldSR (episodes ended, 95 % CI)", title=f"{stage}: HoldSR", ylim=(0, 1))
     ax[1].plot(x, [c.get("reward", np.nan) for c in curve], marker=".")
     ax[1].set(xlabel="env steps", ylabel="mean reward per step", title=f"{stage}: reward")
     fig.tight_layout()
