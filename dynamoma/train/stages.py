@@ -36,7 +36,7 @@ from dynamoma.policy.config import PolicyConfig
 from dynamoma.train.rewards import RewardConfig
 from dynamoma.train.vec_env import TrainEnvConfig
 
-__all__ = ["PLACEMENT_FIELDS", "STAGES", "PPOConfig", "StageConfig", "load_stage_config", "train_stage"]
+__all__ = ["PLACEMENT_FIELDS", "STAGES", "PPOConfig", "StageConfig", "load_stage_config", "plot_stages", "train_stage"]
 
 STAGES = ("teacher", "student", "finetune")
 DEPLOYED_GROUPS = ("prop", "grasp", "pred", "vis", "object")
@@ -318,28 +318,67 @@ def _export(cfg: StageConfig, runner, env, path: Path, curve: list[dict]) -> Non
         json.dumps(meta, default=list)))
 
 
-def _write_curve(out: Path, stage: str, curve: list[dict]) -> None:
-    (out / "curve.json").write_text(json.dumps(curve, indent=1))
+def _hold_with_interval(curve: list[dict]) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """(env steps, HoldSR, its 95 % Wilson interval (2 x n)) of each logged window."""
+    from dynamoma.sim.runner import wilson_interval
+
+    x = [c["env_steps"] for c in curve]
+    rate = np.array([c.get("hold_rate", np.nan) for c in curve], float)
+    n = [int(c.get("episodes", 0)) for c in curve]
+    ci = np.array([wilson_interval(int(round(r * k)), k) if k and np.isfinite(r) else (np.nan, np.nan)
+                   for r, k in zip(rate, n)]).T.reshape(2, -1)
+    return x, rate, ci
+
+
+def _pyplot():
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        return
-    from dynamoma.sim.runner import wilson_interval
+        return None
+    return plt
 
-    x = [c["env_steps"] for c in curve]
-    rate = np.array([c.get("hold_rate", np.nan) for c in curve], float)
-    n = [int(c.get("episodes", 0)) for c in curve]
-    # 95 % Wilson interval of each window's rate (a window holds some tens of episodes)
-    ci = np.array([wilson_interval(int(round(r * k)), k) if k and np.isfinite(r) else (np.nan, np.nan)
-                   for r, k in zip(rate, n)])
+
+def _write_curve(out: Path, stage: str, curve: list[dict]) -> None:
+    (out / "curve.json").write_text(json.dumps(curve, indent=1))
+    plt = _pyplot()
+    if plt is None:
+        return
+    x, rate, ci = _hold_with_interval(curve)  # a window holds some tens of episodes
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    ax[0].errorbar(x, rate, yerr=np.abs(ci.T - rate), marker=".", capsize=2)
+    ax[0].errorbar(x, rate, yerr=np.abs(ci - rate), marker=".", capsize=2)
     ax[0].set(xlabel="env steps", ylabel="HoldSR (episodes ended, 95 % CI)", title=f"{stage}: HoldSR", ylim=(0, 1))
     ax[1].plot(x, [c.get("reward", np.nan) for c in curve], marker=".")
     ax[1].set(xlabel="env steps", ylabel="mean reward per step", title=f"{stage}: reward")
     fig.tight_layout()
     fig.savefig(out / "curve.png", dpi=110)
     plt.close(fig)
+
+
+def plot_stages(runs: list[str | os.PathLike], path: str | os.PathLike) -> Path:
+    """One figure of the HoldSR curves (95 % intervals) of run folders ``runs`` (their
+    ``curve.json`` and ``config.json``), one after the other on a common env-step axis,
+    e.g. a teacher, its student and their fine-tune."""
+    plt = _pyplot()
+    if plt is None:
+        raise RuntimeError("plot_stages needs matplotlib")
+    fig, ax = plt.subplots(figsize=(8, 3.4))
+    offset = 0
+    for run in runs:
+        run = Path(run)
+        curve = json.loads((run / "curve.json").read_text())
+        stage = json.loads((run / "config.json").read_text()).get("stage", run.name)
+        x, rate, ci = _hold_with_interval(curve)
+        x = [offset + v for v in x]
+        ax.errorbar(x, rate, yerr=np.abs(ci - rate), marker=".", capsize=2, label=f"{stage} ({run.name})")
+        offset = x[-1] if x else offset
+    ax.set(xlabel="env steps (stages one after the other)", ylabel="HoldSR of the training episodes",
+           ylim=(0, 1), title="policy training: HoldSR per logged window (95 % Wilson intervals)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

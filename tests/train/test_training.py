@@ -140,3 +140,18 @@ def test_student_and_finetune_follow_the_teacher(tmp_path):
         train_stage(replace(_stage(1), stage="finetune", init=str(teacher)), tmp_path / "bad", progress=False)
     with pytest.raises(ValueError, match="needs init"):
         replace(_stage(1), stage="student")
+
+
+def test_stage_curves_plot_one_after_the_other(tmp_path):
+    from dynamoma.train.stages import plot_stages
+
+    runs = []
+    for stage, held in (("teacher", [0.5, 0.6]), ("student", [0.55])):
+        d = tmp_path / stage
+        d.mkdir()
+        (d / "config.json").write_text(json.dumps({"stage": stage}))
+        (d / "curve.json").write_text(json.dumps(
+            [{"iteration": i + 1, "env_steps": 100 * (i + 1), "hold_rate": h, "episodes": 20} for i, h in enumerate(held)]))
+        runs.append(d)
+    out = plot_stages(runs, tmp_path / "stages.png")
+    assert out.is_file() and out.stat().st_size > 1000
