@@ -159,11 +159,11 @@ class RecordFile:
             raise
 
     def append(self, record: dict[str, Any]) -> None:
-        """Write ``record`` as one line, flushed and fsynced; Ctrl-C waits until it is."""
+        """Write ``record`` as one line, flushed and fsynced; Ctrl-C and SIGTERM wait until it is."""
         if self._fh is None:
             raise RuntimeError("RecordFile is not open")
         line = json.dumps(to_json(record), allow_nan=False) + "\n"
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         try:
             self._fh.write(line)
             self._fh.flush()

@@ -399,6 +399,30 @@ def _progress(total: int, enabled: bool) -> Iterator[Any]:
         bar.close()
 
 
+@contextlib.contextmanager
+def sigterm_interrupts():
+    """Within the block, SIGTERM (``kill``, a job scheduler's stop) raises
+    ``KeyboardInterrupt`` as Ctrl-C does, so the run stops the same clean way; a run
+    started in the background, whose SIGINT the shell ignores, can be stopped like that.
+    Only in the main thread (elsewhere signals cannot be handled); the old handler is put
+    back after."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _raise(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def run_benchmark(
     settings: Sequence[str] | None = None,
     controllers: Sequence[str] = ("reactive",),
@@ -441,9 +465,9 @@ def run_benchmark(
     the same on both, trial by trial. ``ImportError`` (:class:`~dynamoma.sim.backends.BackendUnavailable`)
     for ``"ray"`` without Ray installed.
 
-    Every agent is built once up front (``ValueError`` if one cannot be). Ctrl-C
-    raises :class:`BenchmarkInterrupted` after printing the partial table and writing
-    the summary. ``episode_fn`` replaces :func:`play_episode` (tests; must be picklable
+    Every agent is built once up front (``ValueError`` if one cannot be). Ctrl-C (or
+    SIGTERM) raises :class:`BenchmarkInterrupted` after printing the partial table and
+    writing the summary. ``episode_fn`` replaces :func:`play_episode` (tests; must be picklable
     with ``workers > 1`` or Ray); the annotation warm-up runs only for :func:`play_episode`.
     """
     from dynamoma.sim.backends import BackendError, make_backend
@@ -498,7 +522,7 @@ def run_benchmark(
         stop: BaseException | None = None
         if jobs and episode_fn is play_episode:
             _warm_annotation_cache(scenarios, cache_dir)
-        with _progress(len(jobs), progress and bool(jobs)) as bar:
+        with _progress(len(jobs), progress and bool(jobs)) as bar, sigterm_interrupts():
             try:
                 executor.run(jobs, sink)
             except (KeyboardInterrupt, BrokenProcessPool, BackendError) as exc:

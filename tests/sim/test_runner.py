@@ -53,14 +53,15 @@ class Interrupting:
 
 
 class SigintOnSeed3:
-    """In a worker process: send Ctrl-C to the benchmark's process at seed 3, then hang."""
+    """In a worker process: send Ctrl-C (or ``sig``) to the benchmark's process at seed 3,
+    then hang."""
 
-    def __init__(self) -> None:
-        self.pid = os.getpid()
+    def __init__(self, sig=signal.SIGINT) -> None:
+        self.pid, self.sig = os.getpid(), sig
 
     def __call__(self, scenario, controller, seed, *args):
         if seed == 3:
-            os.kill(self.pid, signal.SIGINT)
+            os.kill(self.pid, self.sig)
             time.sleep(30)
         time.sleep(0.02)
         return fake_episode(scenario, controller, seed, *args)
@@ -204,6 +205,14 @@ def test_pool_matches_serial_and_ctrl_c_terminates_workers(tmp_path):
     assert not multiprocessing.active_children()
     assert 3 not in {r["seed"] for r in load_records(out)}
     assert not (tmp_path / "i.jsonl.lock").exists()
+    # SIGTERM stops it the same way, with SIGINT ignored (a run started in the background)
+    term = tmp_path / "t.jsonl"
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(BenchmarkInterrupted):
+        run_benchmark(["frontal"], ["reactive"], 8, workers=2, out=term, episode_fn=SigintOnSeed3(signal.SIGTERM),
+                      progress=False)
+    assert signal.getsignal(signal.SIGTERM) == before and not multiprocessing.active_children()
+    assert 3 not in {r["seed"] for r in load_records(term)} and not (tmp_path / "t.jsonl.lock").exists()
 
 
 # ------------------------------------------------------------------ output checks and the lock
