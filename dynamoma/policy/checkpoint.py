@@ -78,8 +78,15 @@ class Policy:
                 raise ValueError(f"feature group {g!r} must be (batch, {self.dims[g]}), got {a.shape}")
             arrays[g] = torch.from_numpy(a)
         td = TensorDict(arrays, batch_size=[next(iter(arrays.values())).shape[0]])
-        with torch.inference_mode():
-            out = self.model(td).numpy().astype(float)
+        # One intra-op thread: a batch-1 pass gains nothing from more, and benchmark
+        # workers, one per core, would otherwise oversubscribe the machine.
+        old = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with torch.inference_mode():
+                out = self.model(td).numpy().astype(float)
+        finally:
+            torch.set_num_threads(old)
         return out
 
     def __call__(self, features: Mapping[str, np.ndarray]) -> np.ndarray:
