@@ -275,6 +275,7 @@ class GraspAgent:
         self.last_trajectory: np.ndarray | None = None
         self.last_rule_close = False
         self._lost_since: float | None = None  # when the search for a lost object began
+        self._prev_mode = "search"  # last_mode of the step before
         self.last_object: np.ndarray | None = None  # the tracker's estimate (4x4, world)
 
     # ------------------------------------------------------------------ estimates
@@ -318,7 +319,7 @@ class GraspAgent:
         T_obj = self.last_object = self.tracker.update(obs)
         self.last_g_cur = self.last_g_star = self.last_trajectory = None
         self.last_rule_close = False
-        self.last_mode = self.phase
+        self._prev_mode, self.last_mode = self.last_mode, self.phase
         if self.phase in ("closing", "lift"):
             return self._after_close(obs, info, T_obj, t)
         if self.phase == "reopen" and t - self._phase_since >= self.reopen_time:
@@ -441,8 +442,8 @@ class GraspAgent:
         else:
             # Lost: turn toward where it was last seen and sweep about that bearing, ever
             # wider (it has moved on since: staring at the spot does not find it again).
-            if self._lost_since is None or self.last_mode != "search":
-                self._lost_since = t
+            if self._lost_since is None or self._prev_mode != "search":
+                self._lost_since = t  # a new search: the sweep starts narrow again
             c, s = np.cos(q[2]), np.sin(q[2])
             d = last[:3, 3] - np.r_[q[:2], 0.0]
             bearing = np.arctan2(-s * d[0] + c * d[1], c * d[0] + s * d[1])

@@ -200,3 +200,27 @@ def test_a_slower_detector_carries_its_grasps_along_the_observed_pose(cache):
                 carried += 1
             rel.append(g_obj)
     assert carried >= 10
+
+
+def test_a_lost_object_is_searched_for_about_where_it_was_seen():
+    """Lost: turn toward the last sighting (left, below the tcp), then sweep about it; a
+    second loss starts the sweep anew."""
+    from collections import deque
+
+    agent = make_agent("kf")
+    T_last = np.eye(4)
+    T_last[:3, 3] = [0.0, 1.0, 0.3]  # left of a base at the origin facing +x, below the tcp
+    T_tcp = np.eye(4)
+    T_tcp[:3, 3] = [0.5, 0.0, 0.9]
+    obs = lambda t: {"q": np.zeros(10), "time": np.array([t]), "tcp_pose": T_tcp}  # noqa: E731
+    agent.tracker._seen = deque([(0.0, T_last)])
+    agent._prev_mode = "approach"
+    a = agent._search(obs(5.0))
+    assert a["base_command"][1] == pytest.approx(agent.search_rate)  # turning left, at the rate limit
+    assert a["tcp_target"][2, 2] < 0  # the approach axis pitched down toward the sighting
+    agent._prev_mode = "search"
+    agent._search(obs(9.0))
+    assert agent._lost_since == 5.0  # the same search goes on
+    agent._prev_mode = "approach"
+    agent._search(obs(20.0))
+    assert agent._lost_since == 20.0  # lost again: a new search
