@@ -291,16 +291,17 @@ def _collect(args: argparse.Namespace) -> int:
 
     _check_backend_args(args)
     settings = ALL_SETTINGS if args.setting == "all" else tuple(x.strip() for x in args.setting.split(","))
-    cfg = CollectConfig(
-        settings=settings, episodes={"train": args.train, "val": args.val, "test": args.test},
-        episode_steps=args.episode_steps, frame_every=args.frame_every, seed=args.seed,
-        history_len=args.history_len, history_dt=args.history_dt,
-        train_objects=tuple(args.train_objects.split(",")) if args.train_objects else "train",
-        test_objects=tuple(args.test_objects.split(",")) if args.test_objects else "test",
-    )
     try:
-        summary = collect(args.out, cfg, workers=args.workers, backend=args.backend, address=args.address)
-    except BackendUnavailable as exc:  # --backend ray without Ray installed
+        cfg = CollectConfig(
+            settings=settings, episodes={"train": args.train, "val": args.val, "test": args.test},
+            episode_steps=args.episode_steps, frame_every=args.frame_every, seed=args.seed,
+            history_len=args.history_len, history_dt=args.history_dt, grasp_source=args.grasp_source, agent=args.agent,
+            train_objects=tuple(args.train_objects.split(",")) if args.train_objects else "train",
+            test_objects=tuple(args.test_objects.split(",")) if args.test_objects else "test",
+        )
+        summary = collect(args.out, cfg, workers=args.workers, backend=args.backend, address=args.address,
+                          resume=args.resume)
+    except (ValueError, BackendUnavailable) as exc:  # bad settings, a folder of another collection; no Ray
         print(f"dynamoma collect: error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:  # the Ray cluster was lost
@@ -590,7 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_build_collision)
     s = sub.add_parser("collect", help="collect training sequences for the grasp-trajectory predictor")
     s.add_argument("--out", default="out/predictor_data", help="folder for train/val/test .npz files")
-    s.add_argument("--setting", default="all", help="comma-separated settings or 'all' (the 3 DOMM settings + 2 handovers)")
+    s.add_argument("--setting", default="all",
+                   help="comma-separated settings or 'all' (the 3 DOMM settings, 2 handovers and 3 DOMM+ families)")
     s.add_argument("--train", type=int, default=30, help="training episodes per setting (train objects)")
     s.add_argument("--val", type=int, default=6, help="validation episodes per setting (train objects)")
     s.add_argument("--test", type=int, default=12, help="test episodes per setting (held-out test objects)")
@@ -600,7 +602,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--history-dt", type=float, default=0.02, help="s between history grid points")
     s.add_argument("--train-objects", help="comma-separated training objects (default: all of the train split)")
     s.add_argument("--test-objects", help="comma-separated test objects (default: all of the test split)")
+    s.add_argument("--grasp-source", choices=("camera", "annotations"), default="camera",
+                   help="grasp candidates from the wrist camera's detector, or the annotations (faster)")
+    s.add_argument("--agent", default="kf", help="the (non-privileged) agent that drives the episodes")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--resume", action="store_true",
+                   help="continue a stopped collection in --out (same config; finished episodes are kept)")
     s.add_argument("--workers", type=int, default=1,
                    help="worker processes (local backend), or the CPUs of the Ray instance started without --address")
     _add_backend_args(s, "episode")

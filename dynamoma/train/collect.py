@@ -1,7 +1,8 @@
 """Training sequences of the learned predictors, collected in the DOMM simulator
 (``dynamoma collect``; the format is :mod:`dynamoma.predict.data`).
 
-Episodes of the given settings are driven by the ``kf`` controller with smooth action
+Episodes of the given settings (default: all eight) are driven by the ``kf`` controller
+(``agent``; any non-privileged agent) in camera mode (``grasp_source``) with smooth action
 noise (an Ornstein-Uhlenbeck offset of ``noise_pos`` m / ``noise_rot_deg`` deg on the tcp
 target, time constant ``noise_tau`` s), so the robot and the wrist camera move the way a
 grasping robot does; in a fraction ``hover_prob`` of the episodes the close is suppressed
@@ -28,11 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
+from dynamoma.kinematics.rotations import invert_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
 from dynamoma.predict.data import ARRAY_FIELDS, DATA_FORMAT_VERSION, save_split
+from dynamoma.sim.scenarios import SETTINGS
 
 __all__ = ["ALL_SETTINGS", "CollectConfig", "EpisodeJob", "collect", "collect_episode"]
 
-ALL_SETTINGS = ("frontal", "lateral", "chasing", "handover_easy", "handover_hard")
+#: Every DOMM setting: the paper's three, the two handovers and the DOMM+ motion families.
+ALL_SETTINGS = SETTINGS
+#: Agents that read ground truth: their tracked grasp is not an observation.
+PRIVILEGED_AGENTS = ("oracle",)
 
 
 @dataclass(frozen=True)
@@ -55,10 +61,27 @@ class CollectConfig:
     noise_rot_deg: float = 3.0
     noise_tau: float = 0.5
     hover_prob: float = 0.7
-    grasp_source: str = "annotations"
+    grasp_source: str = "camera"
+    agent: str = "kf"
     train_objects: tuple[str, ...] | str = "train"  # "train" = every training object, or names
     test_objects: tuple[str, ...] | str = "test"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = [s for s in self.settings if s not in SETTINGS]
+        if unknown or not self.settings:
+            raise ValueError(f"unknown settings {unknown}: choose from {SETTINGS}")
+        if self.grasp_source not in ("camera", "annotations"):
+            raise ValueError(f"grasp_source must be 'camera' or 'annotations', got {self.grasp_source!r}")
+        from dynamoma.agents import AGENTS
+
+        if self.agent not in AGENTS:
+            raise ValueError(f"unknown agent {self.agent!r}: choose from {sorted(AGENTS)}")
+        if self.agent in PRIVILEGED_AGENTS:
+            raise ValueError(f"agent {self.agent!r} reads ground truth: its grasps are not observations")
+        bad = {k: v for k, v in self.episodes.items() if k not in self.seed_base or int(v) < 0}
+        if bad:
+            raise ValueError(f"episodes must map {tuple(self.seed_base)} to counts >= 0, got {bad}")
 
 
 def _ou_step(x: np.ndarray, rng, sigma: float, tau: float, dt: float) -> np.ndarray:
@@ -66,13 +89,23 @@ def _ou_step(x: np.ndarray, rng, sigma: float, tau: float, dt: float) -> np.ndar
     return a * x + sigma * np.sqrt(1 - a * a) * rng.normal(size=x.shape)
 
 
+def _pose9_or_nan(T) -> np.ndarray:
+    """9-D pose of a 4x4 transform; NaN row for a pose not known yet (NaN in the observation)."""
+    T = np.asarray(T, float)
+    return matrix_to_pose9(T) if np.all(np.isfinite(T)) else np.full(9, np.nan)
+
+
 def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
-    """Run one noisy-``kf`` episode on ``env`` (a ``DommEnv``) and return its frames."""
+    """Run one noisy-``cfg.agent`` episode on ``env`` (a ``DommEnv``) and return its frames.
+
+    The inputs of a frame are what the ``dynamoma`` agent feeds its predictor: the
+    agent's tracked grasp ``g_cur``, the observed object pose (the last sighting while the
+    object is not seen, NaN before the first one) and the wrist-camera pose; only the
+    target reads the simulator's motion."""
     from dynamoma.agents import make_agent
-    from dynamoma.kinematics.rotations import invert_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
 
     rng = np.random.default_rng([cfg.seed, seed, 7])
-    agent = make_agent("kf", horizon=cfg.horizon, dt=cfg.dt)
+    agent = make_agent(cfg.agent, horizon=cfg.horizon, dt=cfg.dt)
     obs, info = env.reset(seed=int(seed))
     agent.reset()
     hover = rng.random() < cfg.hover_prob
@@ -86,11 +119,11 @@ def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
     k = 0
     while True:
         a = agent.act(obs, info)
-        g = agent._history[-1][1] if agent._history else None  # the grasp the agent tracks
+        g = agent.last_g_cur  # the grasp the agent tracks (None while it searches)
         t = float(obs["time"][0])
         buf_t.append(t)
         buf_g.append(np.full(9, np.nan) if g is None else np.asarray(g, float))
-        buf_o.append(matrix_to_pose9(obs["object_pose"]))
+        buf_o.append(_pose9_or_nan(obs["object_pose"]))
         buf_c.append(matrix_to_pose9(obs["camera_pose"]))
         if g is not None and k % cfg.frame_every == 0:
             motion = info["motion"]
@@ -175,9 +208,37 @@ class EpisodeJob:
         return {"number": self.number, "frames": None, "error": error, "traceback": tb}
 
 
+def _shard_path(out_dir: Path, job: EpisodeJob) -> Path:
+    return out_dir / "episodes" / job.split / f"{job.setting}-{job.seed}.npz"
+
+
+def _save_shard(path: Path, frames: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez_compressed(tmp, **frames)
+    tmp.replace(path)  # atomic: a stopped run leaves whole shards only
+
+
+def _load_shard(path: Path) -> dict | None:
+    """An episode's frames from its shard, or ``None`` (to collect it again) if unreadable."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            frames = {k: z[k] for k in z.files}
+        frames["object_name"] = str(frames["object_name"])
+        return frames
+    except Exception:
+        return None
+
+
 def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: int = 1, progress: bool = True,
-            backend: str = "local", address: str | None = None) -> dict:
+            backend: str = "local", address: str | None = None, resume: bool = False) -> dict:
     """Collect every split into ``out_dir/{train,val,test}.npz``; returns a summary.
+
+    Each finished episode is kept at once in ``out_dir/episodes/<split>/<setting>-<seed>.npz``
+    (the collection's config beside them in ``episodes/config.json``); the split files are
+    built from these at the end. A stopped collection continues with ``resume=True``:
+    episodes with a readable shard are not run again, and the config must be the same
+    (``ValueError`` otherwise, and for an existing collection without ``resume``).
 
     ``backend`` (:mod:`dynamoma.sim.backends`): ``"local"`` (serial with one worker, else
     ``workers`` processes) or ``"ray"`` (one Ray task per episode on the cluster at
@@ -195,23 +256,42 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
     specs = [(split, setting, cfg.seed_base[split] + i)
              for split, n in cfg.episodes.items() for setting in cfg.settings for i in range(n)]
     jobs = [EpisodeJob(k, split, setting, seed, cfg) for k, (split, setting, seed) in enumerate(specs)]
-    executor = make_backend(backend, workers, address)
+    executor = make_backend(backend, workers, address)  # a bad backend is refused before anything is written
+    config_file = out_dir / "episodes" / "config.json"
+    config = json.loads(json.dumps(asdict(cfg)))  # as it reads back (tuples become lists)
+    if config_file.exists():
+        if not resume:
+            raise ValueError(f"{out_dir} holds a collection already: resume it or choose another folder")
+        kept = json.loads(config_file.read_text())
+        if {k: v for k, v in kept.items() if k != "episodes"} != {k: v for k, v in config.items() if k != "episodes"}:
+            raise ValueError(f"{config_file}: the collection there has another config; resume needs the same one "
+                             "(only the episode counts may grow)")
+    config_file.parent.mkdir(parents=True, exist_ok=True)
+    config_file.write_text(json.dumps(config, indent=2))
     results: dict[int, dict] = {}
+    for job in jobs:
+        path = _shard_path(out_dir, job)
+        frames = _load_shard(path) if resume and path.exists() else None
+        if frames is not None:
+            results[job.number] = {"number": job.number, "frames": frames, "error": None}
+    todo = [j for j in jobs if j.number not in results]
     t0 = time.perf_counter()
 
     def sink(result: dict) -> None:
         frames = result["frames"]
         if frames is not None:  # own copies: Ray hands large arrays as read-only views of its object store
             result["frames"] = {k: np.array(v) if isinstance(v, np.ndarray) else v for k, v in frames.items()}
+            _save_shard(_shard_path(out_dir, jobs[result["number"]]), result["frames"])
         results[result["number"]] = result
         bar.update(1)
 
-    with executor, tqdm(total=len(jobs), desc="collect", unit="ep", disable=not progress) as bar:
-        executor.run(jobs, sink)
+    with executor, tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="ep",
+                        disable=not progress) as bar:
+        executor.run(todo, sink)
     failed = [{"split": j.split, "setting": j.setting, "seed": j.seed, "error": results[j.number]["error"]}
               for j in jobs if results[j.number]["frames"] is None]
     summary = {"format_version": DATA_FORMAT_VERSION, "wall_s": time.perf_counter() - t0, "backend": backend,
-               "splits": {}, "failed": failed}
+               "episodes_run": len(todo), "episodes_resumed": len(jobs) - len(todo), "splits": {}, "failed": failed}
     for split in cfg.episodes:
         rs = [(j, results[j.number]["frames"]) for j in jobs
               if j.split == split and results[j.number]["frames"] is not None]

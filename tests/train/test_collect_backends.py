@@ -19,6 +19,7 @@ from dynamoma.train.collect import CollectConfig, collect
 # Two short episodes on training objects, one on a test object; objects whose annotations
 # the other training tests build too.
 TINY = CollectConfig(settings=("frontal",), episodes={"train": 2, "val": 0, "test": 1}, episode_steps=80,
+                     grasp_source="annotations",
                      frame_every=10, train_objects=("055_baseball",), test_objects=("017_orange",))
 
 
@@ -76,3 +77,54 @@ def test_collect_checks_its_backend_flags(tmp_path):
     with pytest.raises(ValueError, match="backend"):
         collect(tmp_path, TINY, backend="slurm", progress=False)
     assert not any(tmp_path.iterdir())
+
+
+def test_a_stopped_collection_resumes_with_the_same_files(monkeypatch, tmp_path):
+    """Finished episodes are kept as shards at once; --resume runs only the missing ones
+    and builds the same split files; another config or no --resume is refused."""
+    calls = []
+
+    def counting(env, cfg, seed):
+        calls.append(seed)
+        return _fake_episode(env, cfg, seed + 1 if seed == 100001 else seed)  # no failure here
+
+    monkeypatch.setattr(collect_module, "collect_episode", counting)
+    monkeypatch.setattr(runner, "cached_env", lambda *args: SimpleNamespace(object_name="055_baseball"))
+    cfg = CollectConfig(settings=("frontal", "curved"), episodes={"train": 2, "val": 1, "test": 0},
+                        train_objects=("055_baseball",))
+    whole = collect(tmp_path / "whole", cfg, progress=False)
+    assert len(calls) == 6 and whole["episodes_run"] == 6
+    # A run stopped after its first episodes: shards of the others are missing (one is corrupt).
+    shards = sorted((tmp_path / "whole" / "episodes").rglob("*.npz"))
+    assert len(shards) == 6
+    part = tmp_path / "part"
+    (part / "episodes").mkdir(parents=True)
+    for f in shards[:3]:
+        dest = part / f.relative_to(tmp_path / "whole")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_bytes(f.read_bytes())
+    dest.write_bytes(b"not an npz")
+    (part / "episodes" / "config.json").write_bytes((tmp_path / "whole" / "episodes" / "config.json").read_bytes())
+    with pytest.raises(ValueError, match="resume"):
+        collect(part, cfg, progress=False)
+    calls.clear()
+    resumed = collect(part, cfg, progress=False, resume=True)
+    assert resumed["episodes_resumed"] == 2 and resumed["episodes_run"] == 4 and len(calls) == 4
+    for split in ("train", "val"):
+        a, b = load_split(tmp_path / "whole" / f"{split}.npz"), load_split(part / f"{split}.npz")
+        for k in ARRAY_FIELDS:
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=f"{split} {k}")
+    with pytest.raises(ValueError, match="another config"):
+        collect(part, CollectConfig(settings=("frontal",), episodes={"train": 2, "val": 1, "test": 0},
+                                    train_objects=("055_baseball",)), progress=False, resume=True)
+
+
+def test_collect_refuses_bad_configs():
+    with pytest.raises(ValueError, match="unknown settings"):
+        CollectConfig(settings=("frontal", "sideways"))
+    with pytest.raises(ValueError, match="ground truth"):
+        CollectConfig(agent="oracle")
+    with pytest.raises(ValueError, match="unknown agent"):
+        CollectConfig(agent="kff")
+    with pytest.raises(ValueError, match="grasp_source"):
+        CollectConfig(grasp_source="lidar")
