@@ -253,8 +253,11 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
     from dynamoma.sim.backends import make_backend
 
     out_dir = Path(out_dir)
+    # Small splits first, then round-robin over the settings: a collection stopped early
+    # holds whole val/test splits and a balanced part of train (resume with fewer episodes).
+    order = sorted(cfg.episodes, key=lambda split: cfg.episodes[split])
     specs = [(split, setting, cfg.seed_base[split] + i)
-             for split, n in cfg.episodes.items() for setting in cfg.settings for i in range(n)]
+             for split in order for i in range(cfg.episodes[split]) for setting in cfg.settings]
     jobs = [EpisodeJob(k, split, setting, seed, cfg) for k, (split, setting, seed) in enumerate(specs)]
     executor = make_backend(backend, workers, address)  # a bad backend is refused before anything is written
     config_file = out_dir / "episodes" / "config.json"
@@ -293,8 +296,9 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
     summary = {"format_version": DATA_FORMAT_VERSION, "wall_s": time.perf_counter() - t0, "backend": backend,
                "episodes_run": len(todo), "episodes_resumed": len(jobs) - len(todo), "splits": {}, "failed": failed}
     for split in cfg.episodes:
-        rs = [(j, results[j.number]["frames"]) for j in jobs
-              if j.split == split and results[j.number]["frames"] is not None]
+        rs = sorted(((j, results[j.number]["frames"]) for j in jobs
+                     if j.split == split and results[j.number]["frames"] is not None),
+                    key=lambda r: (cfg.settings.index(r[0].setting), r[0].seed))
         if not rs:  # no episodes asked for, or every one failed: no file
             summary["splits"][split] = {"episodes": 0, "frames": 0, "objects": []}
             continue
