@@ -24,6 +24,7 @@ import numpy as np
 
 from dynamoma.agents.model_based import GraspAgent
 from dynamoma.predict.interface import History, Prediction
+from dynamoma.predict.selection import sticky_select
 
 __all__ = ["DynamomaAgent"]
 
@@ -80,17 +81,24 @@ class DynamomaAgent(GraspAgent):
         mask = np.asarray(obs.get("candidates_mask", []), bool)
         self._candidates = np.asarray(obs["candidates"], float)[mask] if mask.any() else None
         try:
-            self.last_prediction = self.predictor.predict(self.history())
+            prediction = self.predictor.predict(self.history())
         except ValueError:
             self.fallbacks += 1
             self.last_prediction = None
             return np.repeat(np.asarray(g, float)[None], self.horizon, axis=0)
-        return self.last_prediction.best
+        # Sticky selection: keep following the mode of the step before while it is about
+        # as confident as the best (the predictor's fitted keep_ratio).
+        if self.last_prediction is not None:
+            keep = getattr(self.predictor, "keep_ratio", 1.0)
+            prediction.selected = sticky_select(prediction.confidences, self.last_prediction.selected, keep)
+        self.last_prediction = prediction
+        return prediction.best
 
     def act(self, obs: dict, info: dict | None = None) -> dict:
         out = super().act(obs, info)
         if not self._history:  # no grasp: the history restarts when one appears
             self._obs_buffer.clear()
+            self.last_prediction = None
         return out
 
 

@@ -234,13 +234,13 @@ def grasp_rotation_distance(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
-def align_grasp_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+def align_grasp_flip(R: np.ndarray, R_ref: np.ndarray, check: bool = True) -> np.ndarray:
     """Of ``R`` and ``R @ FLIP_Z`` (the same parallel-jaw grasp), the one closer to ``R_ref``.
 
     Batches broadcast; ties keep ``R``.
     """
-    R = _as_float(R, "R", (3, 3))
-    R_ref = _as_float(R_ref, "R_ref", (3, 3))
+    R = _as_float(R, "R", (3, 3), check)
+    R_ref = _as_float(R_ref, "R_ref", (3, 3), check)
     # trace(R_ref^T R) vs trace(R_ref^T R Rz(pi)): the flip negates the first two columns.
     c = np.sum(R * R_ref, axis=-2)
     flip = c[..., 2] - c[..., 0] - c[..., 1] > c.sum(-1)

@@ -145,8 +145,12 @@ def fit_object_twist(trel: np.ndarray, objects: np.ndarray, window: float):
     tc, To = trel[keep], objects[keep]
     if len(tc) < 2 or np.ptp(tc) <= 0:
         return None
-    A = np.stack([np.ones_like(tc), tc], axis=1)
-    (c0, v), *_ = np.linalg.lstsq(A, To[:, :3, 3], rcond=None)
+    # Least-squares line p = c0 + v t, in closed form (np.linalg.lstsq costs ten times more).
+    P = To[:, :3, 3]
+    tm, pm = tc.mean(), P.mean(axis=0)
+    dt_ = tc - tm
+    v = dt_ @ (P - pm) / float(dt_ @ dt_)
+    c0 = pm - v * tm
     R_last = To[-1, :3, :3]
     rel = so3_log(To[:, :3, :3] @ R_last.T)
     tr = tc - tc[-1]
@@ -160,7 +164,7 @@ def carry_along_twist(fit, point: np.ndarray, horizon: int, dt: float) -> tuple[
     and the object's rotations over those times (horizon x 3 x 3, world)."""
     c0, v, w = fit
     tau = dt * np.arange(1, horizon + 1)[:, None]
-    rots = so3_exp(w[None, :] * tau)
+    rots = so3_exp(w[None, :] * tau, check=False)
     return v * tau + (rots - np.eye(3)) @ (point - c0), rots
 
 

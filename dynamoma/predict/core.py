@@ -30,8 +30,9 @@ from dynamoma.predict.losses import closest_anchor_torch, multimode_loss
 from dynamoma.predict.model import TrajectoryDenoiser
 from dynamoma.predict.normalize import RangeNormalizer
 from dynamoma.predict.schedule import NoiseSchedule
+from dynamoma.predict.selection import confidences
 
-__all__ = ["DiffusionConfig", "PredictorCore", "METHODS", "CONTEXT_KEYS"]
+__all__ = ["DiffusionConfig", "PredictorCore", "Sampler", "METHODS", "CONTEXT_KEYS"]
 
 METHODS = ("truncated", "vanilla", "regression")
 CONTEXT_KEYS = ("camera", "obj", "history_mask", "candidates", "candidates_mask")  # encode_context's order
@@ -113,11 +114,9 @@ class PredictorCore:
         return d.norm(dim=-1).mean(-1)
 
     @staticmethod
-    def confidences(logits):
-        """Confidences (B, K) summing to 1: the sigmoids of the logits, normalised."""
-        c = torch.sigmoid(torch.as_tensor(logits, dtype=torch.float64))
-        s = c.sum(-1, keepdim=True)
-        return torch.where(s > 0, c / s.clamp_min(1e-300), torch.full_like(c, 1.0 / c.shape[-1]))
+    def confidences(logits, temperature: float = 1.0):
+        """Confidences (B, K) summing to 1 (float64 tensor): :func:`dynamoma.predict.selection.confidences`."""
+        return torch.from_numpy(confidences(torch.as_tensor(logits).double().numpy(), temperature))
 
     def select(self, traj: torch.Tensor, logits: torch.Tensor, rule: str | None = None) -> torch.Tensor:
         """Index (B,) of the selected mode of normalised ``traj`` (B, K, T, 9)."""
@@ -168,31 +167,34 @@ class PredictorCore:
         return multimode_loss(pred, logits, gt, pos, self.cfg.cls_weight, regress_all=True, cls_loss=self.cfg.cls_loss)
 
     # ------------------------------------------------------------------ inference
-    @torch.no_grad()
-    def sample(self, context: dict, generator: torch.Generator | None = None, denoise=None, encode=None):
-        """Normalised trajectories (B, K, T, 9) and logits (B, K) for a batch of contexts.
+    def initial_noise(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor | None:
+        """The Gaussian noise (B, K, T, 9) that :meth:`sample` starts from (``None`` for
+        the regression method, which draws none)."""
+        if self.cfg.method == "regression":
+            return None
+        K, T = self.model.cfg.num_modes, self.model.cfg.horizon
+        return torch.randn(batch, K, T, 9, generator=generator)
 
-        ``denoise`` / ``encode``: optional stand-ins for ``model(noisy, t, (tokens, pad))``
-        and ``model.encode_context(**context)`` (e.g. TorchScript traces of them)."""
+    @torch.no_grad()
+    def sample(self, context: dict, generator: torch.Generator | None = None, noise: torch.Tensor | None = None):
+        """Normalised trajectories (B, K, T, 9) and logits (B, K) for a batch of contexts,
+        from ``noise`` (:meth:`initial_noise`; drawn with ``generator`` if not given)."""
         model = self.model
         B = next(iter(context.values())).shape[0]
         K, T = model.cfg.num_modes, model.cfg.horizon
-        if encode is None:
-            ctx = model.encode_context(**context)  # once for all denoising steps
-        else:
-            ctx = encode(*(context[k] for k in CONTEXT_KEYS))
-        model = denoise or model
+        ctx = model.encode_context(**context)  # once for all denoising steps
         m = self.cfg.method
         if m == "regression":
             return model(torch.zeros(B, 1, T, 9), torch.zeros(B, dtype=torch.long), ctx)
+        if noise is None or noise.numel() == 0:
+            noise = self.initial_noise(B, generator)
         if m == "truncated":
             start, steps = self.cfg.trunc_steps - 1, self.cfg.infer_steps
-            noise = torch.randn(B, K, T, 9, generator=generator)
             x = self._clamp(self.schedule.add_noise(self.anchors[None].expand(B, K, T, 9), start, noise))
             ts = [t for t in range(start, -1, -self.cfg.infer_stride)][:steps]
         else:
             start, steps = self.cfg.num_train_steps - 1, self.cfg.vanilla_steps
-            x = self._clamp(torch.randn(B, K, T, 9, generator=generator))
+            x = self._clamp(noise)
             ts = self.schedule.ddim_timesteps(start, steps)
         for i, t in enumerate(ts):
             x0, logits = model(x, torch.full((B,), t, dtype=torch.long), ctx)
@@ -201,3 +203,18 @@ class PredictorCore:
             if t_prev >= 0:
                 x = self._clamp(x)
         return x, logits
+
+
+class Sampler(torch.nn.Module):
+    """:meth:`PredictorCore.sample` as one module, to trace: the context tensors (in
+    :data:`CONTEXT_KEYS` order) and the initial noise -> (trajectories, logits). The
+    timesteps and schedule coefficients become constants of the trace."""
+
+    def __init__(self, core: PredictorCore) -> None:
+        super().__init__()
+        self.model = core.model  # registered, so a frozen trace folds its weights
+        self._core = core
+
+    def forward(self, camera, obj, history_mask, candidates, candidates_mask, noise):
+        ctx = dict(zip(CONTEXT_KEYS, (camera, obj, history_mask, candidates, candidates_mask)))
+        return self._core.sample(ctx, noise=noise)

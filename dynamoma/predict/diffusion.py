@@ -28,9 +28,10 @@ import numpy as np
 import torch
 
 from dynamoma.predict.checkpoint import check_feature_config, load_checkpoint, training_data_config
-from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore
+from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore, Sampler
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
+from dynamoma.predict.selection import confidences
 
 __all__ = [
     "LearnedPredictor", "DiffusionPredictor", "VanillaDiffusionPredictor", "RegressionPredictor",
@@ -49,7 +50,10 @@ def default_checkpoint() -> Path:
 
 class LearnedPredictor:
     """A :class:`Predictor` over a :class:`PredictorCore`; ``horizon`` and ``dt`` come from
-    the feature configuration the network was trained with."""
+    the feature configuration the network was trained with. ``temperature`` (of the
+    confidences) and ``keep_ratio`` (of the sticky selection a caller that predicts at
+    every step applies, :func:`dynamoma.predict.selection.sticky_select`) come from the
+    checkpoint's meta."""
 
     method: str = ""
 
@@ -60,7 +64,11 @@ class LearnedPredictor:
         check_feature_config(features, training_data_config(meta), f"{type(self).__name__} (against its training data)")
         self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
         self.num_threads, self.jit = num_threads, jit
-        self._traced = None  # TorchScript traces (encoder, denoiser) for batch 1 (half the CPU time)
+        # Fitted on the validation split after training (dynamoma.predict.selection); 1 and
+        # 1 (raw confidences, argmax) for checkpoints made before.
+        self.temperature = float(self.meta.get("temperature", 1.0))
+        self.keep_ratio = float(self.meta.get("keep_ratio", 1.0))
+        self._traced = None  # the batch-1 sampling pass, traced (see _sampler)
         core.model.eval()
 
     @property
@@ -95,13 +103,19 @@ class LearnedPredictor:
             torch.set_num_threads(self.num_threads)
         try:
             with torch.inference_mode():
-                encode, denoise = self._trace(ctx) if len(feats) == 1 and self.jit else (None, None)
-                traj, logits = self.core.sample(ctx, generator=gen, denoise=denoise, encode=encode)
+                noise = self.core.initial_noise(len(feats), gen)
+                if noise is None:  # regression: no noise (the traced graph takes a placeholder)
+                    noise = torch.zeros(0)
+                sampler = self._sampler(ctx, noise) if len(feats) == 1 and self.jit else None
+                if sampler is None:
+                    traj, logits = self.core.sample(ctx, noise=noise)
+                else:
+                    traj, logits = sampler(*(ctx[k] for k in CONTEXT_KEYS), noise)
+                selected = self.core.select(traj, logits).numpy()
         finally:
             if self.num_threads:
                 torch.set_num_threads(old)
-        selected = self.core.select(traj, logits).numpy()
-        confs = self.core.confidences(logits).numpy()
+        confs = confidences(logits.numpy(), self.temperature)
         traj = self.core.normalizer.denormalize(traj.numpy().astype(np.float64))
         out = []
         for f, tr, conf, k in zip(feats, traj, confs, selected):
@@ -109,39 +123,23 @@ class LearnedPredictor:
             out.append(Prediction(trajectories=world, confidences=conf, selected=int(k)))
         return out
 
-
-    def _trace(self, ctx):
-        """(encoder, denoiser) TorchScript traces, built on the first batch-1 call; (None,
-        None) if tracing fails (the eager modules are used then)."""
+    def _sampler(self, ctx, noise):
+        """The batch-1 sampling pass as one frozen TorchScript graph (:class:`Sampler`),
+        built on the first batch-1 call; ``None`` if that fails (the eager modules are
+        used then). One graph instead of an encoder and a denoiser call per DDIM step:
+        the Python between them was a third of the time."""
         if self._traced is None:
             import warnings
 
-            m = self.core.model
-            K, T = m.cfg.num_modes, m.cfg.horizon
-            args = tuple(ctx[k] for k in CONTEXT_KEYS)
+            args = tuple(ctx[k] for k in CONTEXT_KEYS) + (noise,)
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    encode = torch.jit.trace(_ContextEncoder(m), args, check_trace=False)
-                    denoise = torch.jit.trace(
-                        m, (torch.zeros(1, K, T, 9), torch.zeros(1, dtype=torch.long), m.encode_context(**ctx)),
-                        check_trace=False,
-                    )
-                self._traced = (encode, denoise)
+                    traced = torch.jit.trace(Sampler(self.core), args, check_trace=False)
+                    self._traced = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
             except Exception:  # pragma: no cover - tracing is an optimisation only
-                self._traced = (None, None)
-        return self._traced
-
-
-class _ContextEncoder(torch.nn.Module):
-    """``model.encode_context`` with positional arguments (in :data:`CONTEXT_KEYS` order), to trace."""
-
-    def __init__(self, model) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, camera, obj, history_mask, candidates, candidates_mask):
-        return self.model.encode_context(camera, obj, history_mask, candidates, candidates_mask)
+                self._traced = False
+        return self._traced or None
 
 
 class DiffusionPredictor(LearnedPredictor):

@@ -20,6 +20,11 @@ and over all frames:
 * ``latency_ms`` (median wall time of one batch-1 ``predict`` call, features included) and
   ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``.
 
+A learned predictor selects its mode as its agent does: stickily along each episode's
+frames with the checkpoint's ``keep_ratio`` (:mod:`dynamoma.predict.selection`; plain
+argmax figures beside it under ``argmax_all``). ``goals`` (:func:`goal_check`): the
+learned predictor's ADE against the best model-based one per setting, and its switch rate.
+
 The baselines see the same history as the learned predictors (the grid of the data, NaN
 rows dropped). A checkpoint whose feature config differs from the data's collection
 config in any of :data:`~dynamoma.predict.checkpoint.FEATURE_FIELDS` (say ``history_dt``)
@@ -37,6 +42,7 @@ import numpy as np
 from dynamoma.kinematics.rotations import grasp_rotation_distance, r6_to_matrix
 from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, ObjectTwistExtrapolation
 from dynamoma.predict.data import SequenceData, load_split
+from dynamoma.predict.selection import MAX_SWITCH_RATE, previous_frames, sticky_selection
 
 __all__ = ["MISS_THRESHOLD_M", "evaluate_predictions", "run_predictor", "main"]
 
@@ -45,19 +51,27 @@ NAMES = {"truncated": "dynamoma", "vanilla": "vanilla", "regression": "regressor
 
 
 def run_predictor(pred, data: SequenceData, batch: int = 256):
-    """(trajectories list of K x T x 9, selected (N,)) over all frames."""
-    trajs, sel = [], []
+    """(trajectories list of K x T x 9, selected (N,), confidences (N, K)) over all frames.
+    A learned predictor with a ``keep_ratio`` below 1 selects stickily along each episode's
+    frames (:func:`~dynamoma.predict.selection.sticky_selection`), as its agent does."""
+    trajs, sel, confs = [], [], []
     if hasattr(pred, "predict_batch"):
         for s in range(0, len(data), batch):
             out = pred.predict_batch([data.history(i) for i in range(s, min(s + batch, len(data)))])
             trajs += [o.trajectories for o in out]
             sel += [o.selected for o in out]
+            confs += [o.confidences for o in out]
+        keep = getattr(pred, "keep_ratio", 1.0)
+        if keep < 1.0:
+            prev = previous_frames(data.episode, data.step, int(data.meta["config"]["frame_every"]))
+            return trajs, sticky_selection(np.asarray(confs), prev, keep), np.asarray(confs)
     else:
         for i in range(len(data)):
             o = pred.predict(data.history(i, drop_missing=True))
             trajs.append(o.trajectories)
             sel.append(o.selected)
-    return trajs, np.asarray(sel)
+            confs.append(o.confidences)
+    return trajs, np.asarray(sel), np.asarray(confs)
 
 
 def _consistency_pairs(data: SequenceData, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
@@ -170,9 +184,13 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     outputs = {}
     for name, pr in preds.items():
         learned = hasattr(pr, "predict_batch")
-        trajs, sel = run_predictor(pr, d)
+        trajs, sel, confs = run_predictor(pr, d)
         outputs[name] = (trajs, sel)
         r = {"all": evaluate_predictions(trajs, sel, d, dt)}
+        if learned and trajs and trajs[0].shape[0] > 1:
+            r["keep_ratio"], r["temperature"] = float(pr.keep_ratio), float(pr.temperature)
+            if pr.keep_ratio < 1.0:  # what plain argmax would have given
+                r["argmax_all"] = evaluate_predictions(trajs, np.argmax(confs, axis=1), d, dt)
         for si, s in enumerate(settings):
             m = d.setting == si
             if m.any():
@@ -183,6 +201,7 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
         if learned:
             r["checkpoint"] = str(getattr(pr, "meta", {}).get("checkpoint", ""))
         results["predictors"][name] = r
+    results["goals"] = goal_check(results)
     print(format_table(results, settings))
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -190,6 +209,40 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     if figure:
         plot_examples(d, outputs, figure)
     return 0
+
+
+#: Settings where the learned predictor must beat every model-based one by GOAL_GAIN, and
+#: those where it must be no worse than the motion prior alone (``twist``).
+GOAL_MOTION = ("curved", "speed_change", "reversal", "handover_easy", "handover_hard")
+GOAL_PAPER = ("frontal", "lateral", "chasing")
+GOAL_GAIN = 0.25
+
+
+def goal_check(results: dict, name: str = "dynamoma") -> dict:
+    """Per setting, the ADE of ``name`` against the best model-based predictor (lin, kf,
+    twist): on :data:`GOAL_MOTION` at least :data:`GOAL_GAIN` lower, on :data:`GOAL_PAPER`
+    no higher than twist; and its switch rate over all frames at most
+    :data:`~dynamoma.predict.selection.MAX_SWITCH_RATE`. Empty without ``name``."""
+    preds = results["predictors"]
+    if name not in preds:
+        return {}
+    out = {}
+    for s in GOAL_MOTION + GOAL_PAPER:
+        if s not in preds[name]:
+            continue
+        ade = preds[name][s]["ade_cm"]
+        if s in GOAL_MOTION:
+            ref_name = min(("lin", "kf", "twist"), key=lambda n: preds[n][s]["ade_cm"])
+            ref = preds[ref_name][s]["ade_cm"]
+            out[s] = {"ade_cm": ade, "reference": ref_name, "reference_ade_cm": ref, "gain": 1 - ade / ref,
+                      "met": bool(ade <= (1 - GOAL_GAIN) * ref)}
+        else:
+            ref = preds["twist"][s]["ade_cm"]
+            out[s] = {"ade_cm": ade, "reference": "twist", "reference_ade_cm": ref, "gain": 1 - ade / ref,
+                      "met": bool(ade <= ref)}
+    sw = preds[name]["all"]["switch_rate"]
+    out["switch_rate"] = {"value": sw, "max": MAX_SWITCH_RATE, "met": bool(sw <= MAX_SWITCH_RATE)}
+    return out
 
 
 def format_table(results: dict, settings: list[str]) -> str:
@@ -205,6 +258,16 @@ def format_table(results: dict, settings: list[str]) -> str:
                          f"{m['min_ade_cm']:8.2f}{m['miss_rate']:6.2f}{m['consistency_cm']:8.2f}{m['switch_rate']:7.2f}"
                          f"{m['anchor_entropy_norm']:7.2f}")
     lines.append("")
+    goals = results.get("goals", {})
+    for s, g in goals.items():
+        if s == "switch_rate":
+            lines.append(f"goal switch rate <= {g['max']:.2f}: {g['value']:.3f} -> {'met' if g['met'] else 'MISSED'}")
+        else:
+            need = f">= {100 * GOAL_GAIN:.0f} % below" if s in GOAL_MOTION else "no worse than"
+            lines.append(f"goal {s:<14s} ADE {g['ade_cm']:.2f} cm vs {g['reference']} {g['reference_ade_cm']:.2f} "
+                         f"({100 * g['gain']:+.0f} %, {need}) -> {'met' if g['met'] else 'MISSED'}")
+    if goals:
+        lines.append("")
     for n in names:
         r = results["predictors"][n]
         lines.append(f"{n:<11s} latency {r['latency_ms']:.2f} ms wall / {r['latency_cpu_ms']:.2f} ms CPU per call, "

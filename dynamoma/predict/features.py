@@ -113,11 +113,6 @@ def _heading_frame(T_cam: np.ndarray) -> np.ndarray:
     return np.eye(3)
 
 
-def _align_flip(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
-    """Each of R (N,3,3) or its 180-deg flip about its approach axis, whichever is closer to R_ref."""
-    return align_grasp_flip(R, R_ref)
-
-
 def object_cv_prior(trel: np.ndarray, objects: np.ndarray, grasp_pos: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
     """World displacements (T x 3, m) of a point at ``grasp_pos`` moving rigidly with the
     object under its constant twist fitted to the last ``cfg.prior_window`` s of
@@ -174,15 +169,15 @@ def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Fe
     Tc, To, G = cams[sel], objs[sel], history.grasps[sel]
     cam[:, 0] = trel
     cam[:, 1:4] = (Tc[:, :3, 3] - origin) @ R_F
-    cam[:, 4:10] = matrix_to_r6(Rt @ Tc[:, :3, :3])
+    cam[:, 4:10] = matrix_to_r6(Rt @ Tc[:, :3, :3], check=False)
     R_obj_now = objs[-1, :3, :3]
     obj[:, 0] = trel
     obj[:, 1:4] = (To[:, :3, 3] - origin) @ R_F
-    obj[:, 4:10] = matrix_to_r6(Rt @ To[:, :3, :3] @ R_obj_now.T @ R_F)
-    Rg = _align_flip(r6_to_matrix(G[:, 3:]), R_now)
+    obj[:, 4:10] = matrix_to_r6(Rt @ To[:, :3, :3] @ R_obj_now.T @ R_F, check=False)
+    Rg = align_grasp_flip(r6_to_matrix(G[:, 3:], check=False), R_now, check=False)
     obj[:, 10:13] = (G[:, :3] - origin) @ R_F
-    obj[:, 13:19] = matrix_to_r6(Rt @ Rg @ R_now.T @ R_F)
-    obj[:, 19:25] = matrix_to_r6(Rt @ Rg)
+    obj[:, 13:19] = matrix_to_r6(Rt @ Rg @ R_now.T @ R_F, check=False)
+    obj[:, 19:25] = matrix_to_r6(Rt @ Rg, check=False)
     cam[~mask] = 0.0
     obj[~mask] = 0.0
     if cfg.prior == "object_cv":
@@ -200,11 +195,15 @@ def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Fe
         c = c[np.argsort(-c[:, 9], kind="stable")][:M]
         k = len(c)
         if k:
-            Rc = _align_flip(r6_to_matrix(c[:, 3:9]), R_now)
+            Rc = align_grasp_flip(r6_to_matrix(c[:, 3:9], check=False), R_now, check=False)
             cand[:k, 0:3] = (c[:, :3] - origin) @ R_F
-            cand[:k, 3:9] = matrix_to_r6(Rt @ Rc)
+            cand[:k, 3:9] = matrix_to_r6(Rt @ Rc, check=False)
             cand[:k, 9] = c[:, 9]
             cmask[:k] = True
+    # The rows above skip the per-call checks (they cost more than the arithmetic): one
+    # check here catches what they would have (e.g. a zero 6-D rotation gives NaN).
+    if not (np.all(np.isfinite(obj)) and np.all(np.isfinite(cand))):
+        raise ValueError("the history holds a degenerate rotation (a zero or parallel 6-D rotation)")
     return Features(cam.astype(np.float32), obj.astype(np.float32), mask, cand.astype(np.float32), cmask, frame)
 
 
@@ -216,7 +215,7 @@ def world_to_frame(traj_world: np.ndarray, frame: Frame) -> np.ndarray:
     traj_world = np.asarray(traj_world, dtype=float)
     shp = traj_world.shape
     flat = traj_world.reshape(-1, 9)
-    R = _align_flip(r6_to_matrix(flat[:, 3:]), frame.R_now)
+    R = align_grasp_flip(r6_to_matrix(flat[:, 3:]), frame.R_now)
     d = (flat[:, :3] - frame.origin) @ frame.R - _prior_rows(frame, shp)
     D = frame.R.T @ R @ frame.R_now.T @ frame.R
     return np.concatenate([d, matrix_to_r6(D)], axis=1).reshape(shp)
@@ -237,8 +236,8 @@ def frame_to_world(traj_frame: np.ndarray, frame: Frame) -> np.ndarray:
     shp = traj_frame.shape
     flat = traj_frame.reshape(-1, 9)
     p = frame.origin + (flat[:, :3] + _prior_rows(frame, shp)) @ frame.R.T
-    R = frame.R @ r6_to_matrix(flat[:, 3:]) @ frame.R.T @ frame.R_now
-    return np.concatenate([p, matrix_to_r6(R)], axis=1).reshape(shp)
+    R = frame.R @ r6_to_matrix(flat[:, 3:]) @ (frame.R.T @ frame.R_now)
+    return np.concatenate([p, matrix_to_r6(R, check=False)], axis=1).reshape(shp)
 
 
 def stack_features(feats: list[Features]) -> dict[str, np.ndarray]:

@@ -32,7 +32,7 @@ from torch import nn
 
 from dynamoma.predict.features import CAM_DIM, CAND_DIM, OBJ_DIM
 
-__all__ = ["ModelConfig", "TrajectoryDenoiser"]
+__all__ = ["Attention", "ModelConfig", "TrajectoryDenoiser"]
 
 
 @dataclass(frozen=True)
@@ -65,21 +65,55 @@ def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 1000.0) ->
     return torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
 
 
+class Attention(nn.Module):
+    """Multi-head attention with the parameters (and state-dict keys) of
+    ``nn.MultiheadAttention`` (batch first), written out over
+    ``scaled_dot_product_attention``: about a third of the operations once traced, which
+    is what a batch-1 call of this small network spends its time on."""
+
+    def __init__(self, d: int, heads: int, dropout: float = 0.0) -> None:
+        super().__init__()
+        if d % heads:
+            raise ValueError(f"d_model {d} is not a multiple of n_heads {heads}")
+        self.heads, self.dropout = heads, dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * d, d))
+        self.in_proj_bias = nn.Parameter(torch.zeros(3 * d))
+        self.out_proj = nn.Linear(d, d)
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def forward(self, x: torch.Tensor, kv: torch.Tensor | None = None,
+                key_padding_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``x`` (B, L, d) attends to ``kv`` (B, S, d; ``x`` itself if ``None``);
+        ``key_padding_mask`` (B, S), True = ignore that key."""
+        B, L, d = x.shape
+        if kv is None:
+            q, k, v = nn.functional.linear(x, self.in_proj_weight, self.in_proj_bias).chunk(3, dim=-1)
+        else:
+            q = nn.functional.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d])
+            k, v = nn.functional.linear(kv, self.in_proj_weight[d:], self.in_proj_bias[d:]).chunk(2, dim=-1)
+        h = self.heads
+        q, k, v = (a.reshape(B, -1, h, d // h).transpose(1, 2) for a in (q, k, v))
+        mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
+        out = nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=mask,
+                                                         dropout_p=self.dropout if self.training else 0.0)
+        return self.out_proj(out.transpose(1, 2).reshape(B, L, d))
+
+
 class _DecoderLayer(nn.Module):
     def __init__(self, d: int, heads: int, ffn: int, dropout: float) -> None:
         super().__init__()
         self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
-        self.self_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
-        self.cross_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.self_attn = Attention(d, heads, dropout)
+        self.cross_attn = Attention(d, heads, dropout)
         self.ffn = nn.Sequential(nn.Linear(d, ffn), nn.GELU(), nn.Linear(ffn, d))
         self.film = nn.Linear(d, 2 * d)
         nn.init.zeros_(self.film.weight)
         nn.init.zeros_(self.film.bias)
 
     def forward(self, x, ctx, ctx_pad, temb):
-        h = self.n1(x)
-        x = x + self.self_attn(h, h, h, need_weights=False)[0]
-        x = x + self.cross_attn(self.n2(x), ctx, ctx, key_padding_mask=ctx_pad, need_weights=False)[0]
+        x = x + self.self_attn(self.n1(x))
+        x = x + self.cross_attn(self.n2(x), ctx, key_padding_mask=ctx_pad)
         x = x + self.ffn(self.n3(x))
         scale, shift = self.film(temb).unsqueeze(1).chunk(2, dim=-1)
         return x * (1.0 + scale) + shift

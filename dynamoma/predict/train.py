@@ -6,7 +6,8 @@ normaliser on the training targets, fit K-Means anchors on the normalised traini
 targets (truncated method), then AdamW with a cosine learning rate for ``epochs`` or
 ``minutes`` (whichever ends first), validating every ``val_every`` epochs with the
 inference sampler (position ADE of the selected mode, cm) and keeping the best
-checkpoint. Writes next to the checkpoint: ``<name>.history.json`` (the learning curve)
+checkpoint; then the confidences' temperature and the sticky selection's keep_ratio are
+fitted on the validation split (:mod:`selection`) and stored in its meta. Writes next to the checkpoint: ``<name>.history.json`` (the learning curve)
 and ``<name>.png`` (its plot).
 """
 
@@ -32,6 +33,7 @@ from dynamoma.predict.features import (PRIORS, FeatureConfig, encode_history, mi
                                       stack_features, world_to_frame)
 from dynamoma.predict.model import ModelConfig, TrajectoryDenoiser
 from dynamoma.predict.normalize import RangeNormalizer
+from dynamoma.predict.selection import confidences, fit_keep_ratio, fit_temperature, previous_frames
 
 __all__ = ["TrainConfig", "prepare", "train", "build_core"]
 
@@ -178,26 +180,45 @@ def _to_torch(ctx: dict[str, np.ndarray], idx=None) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(v if idx is None else v[idx]) for k, v in ctx.items()}
 
 
-def evaluate_core(core: PredictorCore, ctx: dict[str, np.ndarray], targets_norm: np.ndarray, batch: int = 512,
-                  seed: int = 0) -> dict[str, float]:
-    """Selected-mode and min-over-modes position ADE/FDE (cm) of normalised targets."""
+def _sample_errors(core: PredictorCore, ctx: dict[str, np.ndarray], targets_norm: np.ndarray, batch: int = 512,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-mode position errors (N, K, T; m), logits (N, K) and the selected modes (N,)."""
     core.model.eval()
     gen = torch.Generator().manual_seed(seed)
     gt = core.normalizer.denormalize(targets_norm.astype(np.float64))
-    sel_err, min_ade, hit = [], [], []
+    errs, logits_all, sels = [], [], []
     for s in range(0, len(gt), batch):
         idx = np.arange(s, min(s + batch, len(gt)))
         traj_n, logits = core.sample(_to_torch(ctx, idx), generator=gen)
         traj = core.normalizer.denormalize(traj_n.numpy().astype(np.float64))
-        err = np.linalg.norm(traj[..., :3] - gt[idx, None, :, :3], axis=-1)  # B, K, T
-        k = core.select(traj_n, logits).numpy()
-        sel_err.append(err[np.arange(len(idx)), k])
-        min_ade.append(err.mean(-1).min(-1))
-        hit.append(k == err.mean(-1).argmin(-1))
-    e = np.concatenate(sel_err)
+        errs.append(np.linalg.norm(traj[..., :3] - gt[idx, None, :, :3], axis=-1))
+        logits_all.append(logits.numpy().astype(np.float64))
+        sels.append(core.select(traj_n, logits).numpy())
+    return np.concatenate(errs), np.concatenate(logits_all), np.concatenate(sels)
+
+
+def evaluate_core(core: PredictorCore, ctx: dict[str, np.ndarray], targets_norm: np.ndarray, batch: int = 512,
+                  seed: int = 0) -> dict[str, float]:
+    """Selected-mode and min-over-modes position ADE/FDE (cm) of normalised targets."""
+    err, _, k = _sample_errors(core, ctx, targets_norm, batch, seed)
+    e = err[np.arange(len(k)), k]
     return {"ade_cm": 100 * float(e.mean()), "fde_cm": 100 * float(e[:, -1].mean()),
-            "min_ade_cm": 100 * float(np.concatenate(min_ade).mean()),
-            "sel_best": float(np.concatenate(hit).mean())}  # how often the selected mode is the best one
+            "min_ade_cm": 100 * float(err.mean(-1).min(-1).mean()),
+            "sel_best": float(np.mean(k == err.mean(-1).argmin(-1)))}  # how often the selected mode is the best one
+
+
+def fit_selection(core: PredictorCore, ctx: dict[str, np.ndarray], targets_norm: np.ndarray, data: SequenceData,
+                  seed: int = 0) -> dict:
+    """The confidences' temperature and the sticky selection's keep_ratio
+    (:mod:`dynamoma.predict.selection`), fitted on the validation frames ``data``."""
+    err, logits, _ = _sample_errors(core, ctx, targets_norm, seed=seed)
+    if logits.shape[1] == 1:
+        return {"temperature": 1.0, "keep_ratio": 1.0}
+    ade = err.mean(-1)
+    temperature = fit_temperature(logits, ade.argmin(1))
+    prev = previous_frames(data.episode, data.step, int(data.meta["config"]["frame_every"]))
+    keep, table = fit_keep_ratio(confidences(logits, temperature), ade, prev)
+    return {"temperature": temperature, "keep_ratio": keep, "selection_fit": table}
 
 
 def train(cfg: TrainConfig) -> dict:
@@ -293,11 +314,13 @@ def train(cfg: TrainConfig) -> dict:
     from dynamoma.predict.checkpoint import load_checkpoint
 
     best_core, _, _ = load_checkpoint(out)
+    summary.update(fit_selection(best_core, ctx_va, yn_va, va, seed=cfg.seed))
     save_checkpoint(out, best_core, fcfg, meta=summary)
     hist_path = out.with_name(out.stem + ".history.json")
     hist_path.write_text(json.dumps({"summary": summary, "history": history}, indent=2))
     _plot_curve(history, out.with_name(out.stem + ".png"), cfg.method)
     print(json.dumps({"checkpoint": str(out), "best_val": best, "epochs_run": len(history),
+                      "temperature": summary["temperature"], "keep_ratio": summary["keep_ratio"],
                       "train_s": round(summary["train_s"], 1), "parameters": n_params}, indent=2))
     return summary
 

@@ -69,3 +69,36 @@ def test_registration(checkpoint):
 
     assert AGENTS["dynamoma"] is DynamomaAgent
     assert isinstance(make_agent("dynamoma", checkpoint=checkpoint), DynamomaAgent)
+
+
+class _Flicker:
+    """A predictor whose two modes take turns at being the more confident, by a hair."""
+
+    horizon, dt = 8, 0.1
+
+    def __init__(self, keep_ratio):
+        self.keep_ratio, self.calls = keep_ratio, 0
+
+    def predict(self, history):
+        from dynamoma.predict.interface import Prediction
+
+        self.calls += 1
+        g = history.grasps[-1]
+        trajs = np.repeat(np.repeat(g[None, None], 8, axis=1), 2, axis=0)
+        trajs[1, :, 0] += 0.05  # mode 1 goes elsewhere
+        confs = np.array([0.52, 0.48]) if self.calls % 2 else np.array([0.48, 0.52])
+        return Prediction(trajectories=trajs, confidences=confs, selected=int(np.argmax(confs)))
+
+
+@pytest.mark.parametrize("keep_ratio", [1.0, 0.9])
+def test_the_agent_keeps_its_mode_by_the_predictors_keep_ratio(keep_ratio):
+    """keep_ratio 1: the agent follows the predictor's argmax, which flickers; 0.9: it keeps
+    the mode it selected first while it tracks the grasp."""
+    agent = DynamomaAgent(predictor=_Flicker(keep_ratio))
+    agent.reset()
+    agent.act(_obs(0.0, valid=False))
+    selected = []
+    for k in range(1, 20):
+        agent.act(_obs(0.02 * k))
+        selected.append(agent.last_prediction.selected)
+    assert selected == ([0, 1] * 10)[:19] if keep_ratio == 1.0 else selected == [0] * 19

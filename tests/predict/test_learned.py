@@ -225,8 +225,8 @@ def test_traced_single_call_matches_the_eager_batch(predictors, method):
     pred, samples = predictors[method]
     eager = type(pred)(pred.core, pred.features, seed=0, jit=False)
     for h, _ in samples[:3]:
-        a, b = pred.predict(h), eager.predict(h)  # TorchScript encoder + denoiser vs eager modules
-        assert pred._traced[0] is not None and pred._traced[1] is not None
+        a, b = pred.predict(h), eager.predict(h)  # one frozen TorchScript sampling pass vs eager modules
+        assert isinstance(pred._traced, torch.jit.ScriptModule)
         np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-5)
         assert a.selected == b.selected
 

@@ -1,0 +1,66 @@
+"""The sticky mode selection and the calibration of the confidences
+(``dynamoma.predict.selection``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynamoma.predict.selection import (KEEP_RATIOS, confidences, fit_keep_ratio, fit_temperature, previous_frames,
+                                        sticky_select, sticky_selection)
+
+
+def test_sticky_select_keeps_the_previous_mode_while_it_is_about_as_confident():
+    c = np.array([0.30, 0.40, 0.30])
+    assert sticky_select(c, None, 0.5) == 1  # nothing to keep: argmax
+    assert sticky_select(c, 0, 1.0) == 1  # keep_ratio 1: argmax
+    assert sticky_select(c, 0, 0.7) == 0  # 0.30 >= 0.7 * 0.40
+    assert sticky_select(c, 0, 0.8) == 1  # 0.30 < 0.8 * 0.40
+    assert sticky_select(c, 7, 0.5) == 1  # an index this prediction does not have
+
+
+def test_sticky_selection_along_episodes_stops_the_flicker():
+    # Two modes about equally confident, the best alternating every frame: argmax switches
+    # at every frame, the sticky selection never within an episode.
+    n = 10
+    confs = np.where(np.arange(n)[:, None] % 2 == 0, [0.52, 0.48], [0.48, 0.52])
+    episode = np.array([0] * 5 + [1] * 5)
+    step = np.array([0, 5, 10, 15, 20] * 2)
+    prev = previous_frames(episode, step, 5)
+    assert list(prev) == [-1, 0, 1, 2, 3, -1, 5, 6, 7, 8]
+    assert list(sticky_selection(confs, prev, 1.0)) == [0, 1, 0, 1, 0, 1, 0, 1, 0, 1]
+    assert list(sticky_selection(confs, prev, 0.9)) == [0] * 5 + [1] * 5
+    # A gap in an episode (a missing frame) starts over from argmax.
+    prev_gap = previous_frames(episode, np.array([0, 5, 15, 20, 25] * 2), 5)
+    assert prev_gap[2] == -1
+    with pytest.raises(ValueError, match="earlier"):
+        sticky_selection(confs[:2], np.array([1, -1]), 0.5)
+
+
+def test_fitted_temperature_and_keep_ratio():
+    rng = np.random.default_rng(0)
+    N, K = 4000, 6
+    best = rng.integers(K, size=N)
+    # Over-confident logits: the right mode by a margin that is too large about half the time.
+    logits = rng.normal(size=(N, K))
+    logits[np.arange(N), best] += 1.0
+    logits *= 4.0
+    t = fit_temperature(logits, best)
+    assert t > 1.5  # the over-confidence is undone
+    nll = lambda T: -np.log(confidences(logits, T)[np.arange(N), best]).mean()  # noqa: E731
+    assert nll(t) < nll(1.0)
+    # Confidences summing to one, for any temperature; a bad one is refused.
+    np.testing.assert_allclose(confidences(logits, t).sum(-1), 1.0)
+    with pytest.raises(ValueError, match="temperature"):
+        confidences(logits, 0.0)
+    # keep_ratio: the least sticky value within the switch-rate target.
+    episode = np.repeat(np.arange(N // 20), 20)
+    step = np.tile(np.arange(20) * 5, N // 20)
+    prev = previous_frames(episode, step, 5)
+    errors = rng.random((N, K))
+    keep, rows = fit_keep_ratio(confidences(logits, t), errors, prev)
+    assert [r["keep_ratio"] for r in rows] == list(KEEP_RATIOS)
+    switches = [r["switch_rate"] for r in rows]
+    assert switches[0] > 0.5 and switches[-1] < switches[0]  # independent frames flicker; stickiness helps
+    ok = [r["keep_ratio"] for r in rows if r["switch_rate"] <= 0.10]
+    assert keep == (ok[0] if ok else KEEP_RATIOS[-1])
