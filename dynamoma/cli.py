@@ -494,7 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated presets (frontal, lateral, chasing, handover_easy, handover_hard) or "
                    "'all' = frontal,lateral,chasing, the paper's three (the default)")
     s.add_argument("--controller", default="reactive",
-                   help="one or more of reactive, lin, kf, oracle, dynamoma, dynamoma-rl (comma-separated)")
+                   help="one or more of reactive, lin, kf, oracle, dynamoma, dynamoma-rl, ... (comma-separated); "
+                        "NAME@FILE: agent NAME with the weights in FILE (e.g. dynamoma@out/predictor/predictor.pt)")
     s.add_argument("--trials", type=int, default=200, help="trials per setting and controller")
     s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets (not with --setting)")
     s.add_argument("--seed-offset", type=int, default=None,

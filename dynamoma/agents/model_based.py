@@ -40,6 +40,7 @@ None of this imports MuJoCo: the same agents drive a real robot given the same o
 
 from __future__ import annotations
 
+import inspect
 from collections import deque
 from dataclasses import dataclass
 
@@ -554,8 +555,18 @@ AGENTS: dict[str, type[GraspAgent]] = {
 
 
 def make_agent(name: str, **kwargs) -> GraspAgent:
-    """An agent by name: ``reactive``, ``lin``, ``kf`` or ``oracle``."""
-    try:
-        return AGENTS[name](**kwargs)
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; known: {sorted(AGENTS)}") from None
+    """An agent by name (a key of :data:`AGENTS`: ``reactive``, ``lin``, ``kf``, ``oracle``,
+    the learned ones). ``NAME@CHECKPOINT`` builds agent ``NAME`` with its weights from the
+    file ``CHECKPOINT`` (a predictor for ``dynamoma``, a policy for ``dynamoma-rl``...), so
+    that a benchmark can compare checkpoints of one agent under their own names."""
+    base, sep, checkpoint = name.partition("@")
+    cls = AGENTS.get(base)
+    if cls is None:
+        raise ValueError(f"unknown controller {base!r}; known: {sorted(AGENTS)}")
+    if not sep:
+        return cls(**kwargs)
+    if not checkpoint:
+        raise ValueError(f"controller {name!r}: no checkpoint file after '@'")
+    if "checkpoint" not in inspect.signature(cls).parameters:
+        raise ValueError(f"controller {base!r} has no weights to load ({name!r})")
+    return cls(checkpoint=checkpoint, **kwargs)

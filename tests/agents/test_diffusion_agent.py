@@ -102,3 +102,20 @@ def test_the_agent_keeps_its_mode_by_the_predictors_keep_ratio(keep_ratio):
         agent.act(_obs(0.02 * k))
         selected.append(agent.last_prediction.selected)
     assert selected == ([0, 1] * 10)[:19] if keep_ratio == 1.0 else selected == [0] * 19
+
+
+def test_an_agent_named_with_its_checkpoint(checkpoint, tmp_path):
+    """``NAME@FILE``: the agent with the weights of FILE; names without weights, an empty
+    or a missing file are clear errors."""
+    from dynamoma.agents import make_agent
+
+    agent = make_agent(f"dynamoma@{checkpoint}")
+    assert isinstance(agent, DynamomaAgent) and agent.predictor.num_modes == 4
+    with pytest.raises(ValueError, match="no weights"):
+        make_agent(f"kf@{checkpoint}")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        make_agent("dynamoma@")
+    with pytest.raises(ValueError, match="unknown controller 'dynamomo'"):
+        make_agent(f"dynamomo@{checkpoint}")
+    with pytest.raises((FileNotFoundError, ValueError), match="missing.pt"):
+        make_agent(f"dynamoma@{tmp_path / 'missing.pt'}")
