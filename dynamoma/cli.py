@@ -307,6 +307,10 @@ def _collect(args: argparse.Namespace) -> int:
     except RuntimeError as exc:  # the Ray cluster was lost
         print(f"dynamoma collect: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM
+        print(f"dynamoma collect: interrupted; the finished episodes are kept in {args.out}/episodes "
+              "(continue with --resume)", file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=2))
     for f in summary["failed"]:
         print(f"dynamoma collect: error: {f['split']} episode {f['setting']} seed {f['seed']} failed "

@@ -251,6 +251,7 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
     from tqdm import tqdm
 
     from dynamoma.sim.backends import make_backend
+    from dynamoma.sim.runner import sigterm_interrupts
 
     out_dir = Path(out_dir)
     # Small splits first, then round-robin over the settings: a collection stopped early
@@ -288,8 +289,10 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
         results[result["number"]] = result
         bar.update(1)
 
+    # SIGTERM stops the run as Ctrl-C does (KeyboardInterrupt): the pool and its workers
+    # go with it, the finished episodes' shards stay for resume.
     with executor, tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="ep",
-                        disable=not progress) as bar:
+                        disable=not progress) as bar, sigterm_interrupts():
         executor.run(todo, sink)
     failed = [{"split": j.split, "setting": j.setting, "seed": j.seed, "error": results[j.number]["error"]}
               for j in jobs if results[j.number]["frames"] is None]

@@ -128,3 +128,25 @@ def test_collect_refuses_bad_configs():
         CollectConfig(agent="kff")
     with pytest.raises(ValueError, match="grasp_source"):
         CollectConfig(grasp_source="lidar")
+
+
+def test_sigterm_stops_a_collection_with_its_finished_episodes_kept(monkeypatch, tmp_path, capsys):
+    """SIGTERM (a background run's stop) ends the collection as Ctrl-C does: exit 130, the
+    shards of the finished episodes kept for --resume."""
+    import os
+    import signal
+
+    def terminated_at_the_third(env, cfg, seed):
+        if seed == 100002:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return _fake_episode(env, cfg, seed + 5)
+
+    monkeypatch.setattr(collect_module, "collect_episode", terminated_at_the_third)
+    monkeypatch.setattr(runner, "cached_env", lambda *args: SimpleNamespace(object_name="055_baseball"))
+    before = signal.getsignal(signal.SIGTERM)
+    code = cli.main(["collect", "--out", str(tmp_path), "--setting", "frontal", "--train", "5", "--val", "0",
+                     "--test", "0", "--train-objects", "055_baseball"])
+    assert code == 130 and "--resume" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) == before
+    kept = sorted(p.name for p in (tmp_path / "episodes" / "train").iterdir())
+    assert kept == ["frontal-100000.npz", "frontal-100001.npz"] and not (tmp_path / "train.npz").exists()
