@@ -111,11 +111,14 @@ class LearnedPredictor:
                     traj, logits = self.core.sample(ctx, noise=noise)
                 else:
                     traj, logits = sampler(*(ctx[k] for k in CONTEXT_KEYS), noise)
-                selected = self.core.select(traj, logits).numpy()
+                if self.core.cfg.select != "argmax":
+                    selected = self.core.select(traj, logits).numpy()
         finally:
             if self.num_threads:
                 torch.set_num_threads(old)
         confs = confidences(logits.numpy(), self.temperature)
+        if self.core.cfg.select == "argmax":
+            selected = confs.argmax(-1)  # the same as the logits' (monotonic), without torch
         traj = self.core.normalizer.denormalize(traj.numpy().astype(np.float64))
         out = []
         for f, tr, conf, k in zip(feats, traj, confs, selected):

@@ -17,7 +17,8 @@ and over all frames:
   mode index changes between those frames;
 * ``anchor_entropy_bits`` (and ``_norm``: divided by log2 K): entropy of the selected
   mode's histogram;
-* ``latency_ms`` (median wall time of one batch-1 ``predict`` call, features included) and
+* ``latency_ms`` (median wall time of one batch-1 ``predict`` call, features included, on
+  histories of 4x4 poses as an agent passes them) and
   ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``.
 
 A learned predictor selects its mode as its agent does: stickily along each episode's
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +44,7 @@ import numpy as np
 from dynamoma.kinematics.rotations import grasp_rotation_distance, r6_to_matrix
 from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, ObjectTwistExtrapolation
 from dynamoma.predict.data import SequenceData, load_split
+from dynamoma.predict.interface import as_transforms
 from dynamoma.predict.selection import MAX_SWITCH_RATE, previous_frames, sticky_selection
 
 __all__ = ["MISS_THRESHOLD_M", "evaluate_predictions", "run_predictor", "main"]
@@ -133,6 +136,9 @@ def measure_latency(pred, data: SequenceData, calls: int = 200, learned: bool = 
     if calls <= 0:
         return {"latency_ms": float("nan"), "latency_cpu_ms": float("nan")}
     hs = [data.history(i, drop_missing=not learned) for i in np.linspace(0, len(data) - 1, min(50, len(data))).astype(int)]
+    # Poses as 4x4 transforms, as an agent passes them (the files hold 9-D rows).
+    hs = [replace(h, object_poses=as_transforms(h.object_poses), camera_poses=as_transforms(h.camera_poses))
+          if h.object_poses is not None else h for h in hs]
     for h in hs[:5]:
         pred.predict(h)
     wall, cpu = [], []

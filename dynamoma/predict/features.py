@@ -236,8 +236,11 @@ def frame_to_world(traj_frame: np.ndarray, frame: Frame) -> np.ndarray:
     shp = traj_frame.shape
     flat = traj_frame.reshape(-1, 9)
     p = frame.origin + (flat[:, :3] + _prior_rows(frame, shp)) @ frame.R.T
-    R = frame.R @ r6_to_matrix(flat[:, 3:]) @ (frame.R.T @ frame.R_now)
-    return np.concatenate([p, matrix_to_r6(R, check=False)], axis=1).reshape(shp)
+    R = frame.R @ r6_to_matrix(flat[:, 3:], check=False) @ (frame.R.T @ frame.R_now)
+    out = np.concatenate([p, matrix_to_r6(R, check=False)], axis=1)
+    if not np.all(np.isfinite(out)):  # the one check (a degenerate 6-D rotation gives NaN)
+        raise ValueError("frame_to_world: the trajectories hold NaN, inf or a degenerate 6-D rotation")
+    return out.reshape(shp)
 
 
 def stack_features(feats: list[Features]) -> dict[str, np.ndarray]:
