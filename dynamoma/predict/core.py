@@ -186,7 +186,7 @@ class PredictorCore:
         m = self.cfg.method
         if m == "regression":
             return model(torch.zeros(B, 1, T, 9), torch.zeros(B, dtype=torch.long), ctx)
-        if noise is None or noise.numel() == 0:
+        if noise is None:
             noise = self.initial_noise(B, generator)
         if m == "truncated":
             start, steps = self.cfg.trunc_steps - 1, self.cfg.infer_steps

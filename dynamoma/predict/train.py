@@ -7,8 +7,8 @@ targets (truncated method), then AdamW with a cosine learning rate for ``epochs`
 ``minutes`` (whichever ends first), validating every ``val_every`` epochs with the
 inference sampler (position ADE of the selected mode, cm) and keeping the best
 checkpoint; then the confidences' temperature and the sticky selection's keep_ratio are
-fitted on the validation split (:mod:`selection`) and stored in its meta. Writes next to the checkpoint: ``<name>.history.json`` (the learning curve)
-and ``<name>.png`` (its plot).
+fitted on the validation split (:mod:`selection`) and stored in its meta. Writes next to
+the checkpoint: ``<name>.history.json`` (the learning curve) and ``<name>.png`` (its plot).
 """
 
 from __future__ import annotations

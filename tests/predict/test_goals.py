@@ -1,0 +1,25 @@
+"""``eval-predictor``'s goal check: per setting against the best model-based predictor."""
+
+from dynamoma.predict.evaluate import goal_check
+
+
+def _row(ade):
+    return {"ade_cm": ade}
+
+
+def test_goal_check_compares_each_setting_with_its_reference():
+    preds = {
+        "lin": {"curved": _row(8.0), "frontal": _row(4.0)},
+        "kf": {"curved": _row(7.0), "frontal": _row(3.0)},
+        "twist": {"curved": _row(9.0), "frontal": _row(5.0)},
+        "dynamoma": {"curved": _row(5.2), "frontal": _row(5.1), "all": {"switch_rate": 0.08}},
+    }
+    g = goal_check({"predictors": preds})
+    # DOMM+: 25 % below the best of lin / kf / twist (kf, 7.0 cm): 5.2 <= 5.25.
+    assert g["curved"]["reference"] == "kf" and g["curved"]["met"]
+    # The paper's settings: no worse than twist (5.0 cm), whatever lin and kf do.
+    assert g["frontal"]["reference"] == "twist" and not g["frontal"]["met"]
+    assert g["switch_rate"]["met"] and set(g) == {"curved", "frontal", "switch_rate"}
+    preds["dynamoma"]["curved"] = _row(5.3)
+    assert not goal_check({"predictors": preds})["curved"]["met"]
+    assert goal_check({"predictors": {"lin": {}}}) == {}
