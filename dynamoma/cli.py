@@ -609,7 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--test-objects", help="comma-separated test objects (default: all of the test split)")
     s.add_argument("--grasp-source", choices=("camera", "annotations"), default="camera",
                    help="grasp candidates from the wrist camera's detector, or the annotations (faster)")
-    s.add_argument("--agent", default="kf", help="the (non-privileged) agent that drives the episodes")
+    s.add_argument("--agent", default="kf", help="the hand-written, non-privileged agent that drives the episodes (default kf)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--resume", action="store_true",
                    help="continue a stopped collection in --out (same config; finished episodes are kept)")

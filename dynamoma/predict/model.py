@@ -68,8 +68,9 @@ def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 1000.0) ->
 class Attention(nn.Module):
     """Multi-head attention with the parameters (and state-dict keys) of
     ``nn.MultiheadAttention`` (batch first), written out over
-    ``scaled_dot_product_attention``: about a third of the operations once traced, which
-    is what a batch-1 call of this small network spends its time on."""
+    ``scaled_dot_product_attention``: fewer operations once traced, which is what a
+    batch-1 call of this small network spends its time on (the frozen sampling graph:
+    592 -> 505 nodes, 1.15 -> 0.95 ms, measured back to back)."""
 
     def __init__(self, d: int, heads: int, dropout: float = 0.0) -> None:
         super().__init__()

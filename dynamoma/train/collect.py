@@ -2,7 +2,7 @@
 (``dynamoma collect``; the format is :mod:`dynamoma.predict.data`).
 
 Episodes of the given settings (default: all eight) are driven by the ``kf`` controller
-(``agent``; any non-privileged agent) in camera mode (``grasp_source``) with smooth action
+(``agent``; any non-privileged hand-written agent) in camera mode (``grasp_source``) with smooth action
 noise (an Ornstein-Uhlenbeck offset of ``noise_pos`` m / ``noise_rot_deg`` deg on the tcp
 target, time constant ``noise_tau`` s), so the robot and the wrist camera move the way a
 grasping robot does; in a fraction ``hover_prob`` of the episodes the close is suppressed
@@ -73,10 +73,14 @@ class CollectConfig:
             raise ValueError(f"unknown settings {unknown}: choose from {SETTINGS}")
         if self.grasp_source not in ("camera", "annotations"):
             raise ValueError(f"grasp_source must be 'camera' or 'annotations', got {self.grasp_source!r}")
-        from dynamoma.agents import AGENTS
+        from dynamoma.agents import AGENTS, GraspAgent
 
         if self.agent not in AGENTS:
             raise ValueError(f"unknown agent {self.agent!r}: choose from {sorted(AGENTS)}")
+        if not issubclass(AGENTS[self.agent], GraspAgent):
+            # The frames read the driving agent's tracked grasp (GraspAgent.last_g_cur).
+            usable = sorted(k for k, c in AGENTS.items() if issubclass(c, GraspAgent) and k not in PRIVILEGED_AGENTS)
+            raise ValueError(f"agent {self.agent!r} is not a hand-written grasp agent; collection drives one of {usable}")
         if self.agent in PRIVILEGED_AGENTS:
             raise ValueError(f"agent {self.agent!r} reads ground truth: its grasps are not observations")
         bad = {k: v for k, v in self.episodes.items() if k not in self.seed_base or int(v) < 0}

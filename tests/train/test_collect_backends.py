@@ -126,6 +126,8 @@ def test_collect_refuses_bad_configs():
         CollectConfig(agent="oracle")
     with pytest.raises(ValueError, match="unknown agent"):
         CollectConfig(agent="kff")
+    with pytest.raises(ValueError, match="not a hand-written grasp agent"):
+        CollectConfig(agent="dynamoma-rl-kf")
     with pytest.raises(ValueError, match="grasp_source"):
         CollectConfig(grasp_source="lidar")
 
