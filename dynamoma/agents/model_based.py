@@ -137,15 +137,16 @@ class CloseRule:
     hold_steps: int = 2
 
     def __post_init__(self) -> None:
-        self._count = 0
+        self._count = self._before = 0
 
     def reset(self) -> None:
-        self._count = 0
+        self._count = self._before = 0
 
     def update(self, T_tcp: np.ndarray, v_tcp: np.ndarray, target: np.ndarray, g_then: np.ndarray | None) -> bool:
         """Feed the tcp pose (4x4) and velocity (m/s, world) now, the agent's target now
         and the grasp ``close_time`` s ahead (4x4, world; ``None`` without a grasp); True
         when to close."""
+        self._before = self._count
         if g_then is None:
             self._count = 0
             return False
@@ -157,6 +158,12 @@ class CloseRule:
         )
         self._count = self._count + 1 if near else 0
         return self._count >= self.hold_steps
+
+    def revise(self, T_tcp: np.ndarray, v_tcp: np.ndarray, target: np.ndarray, g_then: np.ndarray | None) -> bool:
+        """Redo the last :meth:`update` with other inputs (a policy that moved the target
+        and the grasp it believes in); the decision on them."""
+        self._count = self._before
+        return self.update(T_tcp, v_tcp, target, g_then)
 
 
 def approach_pose(p_tcp: np.ndarray, p_object: np.ndarray, standoff: float) -> np.ndarray:
@@ -275,6 +282,9 @@ class GraspAgent:
         self.last_g_star: np.ndarray | None = None
         self.last_trajectory: np.ndarray | None = None
         self.last_rule_close = False
+        # The close rule's inputs in the last act() (tcp, its velocity, target, grasp then;
+        # None when it did not run), for a policy that revises the decision.
+        self.last_rule_inputs: tuple | None = None
         self._lost_since: float | None = None  # when the search for a lost object began
         self._prev_mode = "search"  # last_mode of the step before
         self.last_object: np.ndarray | None = None  # the tracker's estimate (4x4, world)
@@ -319,7 +329,7 @@ class GraspAgent:
         self._openings.append(float(obs["q"][-1]))
         T_obj = self.last_object = self.tracker.update(obs)
         self.last_g_cur = self.last_g_star = self.last_trajectory = None
-        self.last_rule_close = False
+        self.last_rule_close, self.last_rule_inputs = False, None
         self._prev_mode, self.last_mode = self.last_mode, self.phase
         if self.phase in ("closing", "lift"):
             return self._after_close(obs, info, T_obj, t)
@@ -347,8 +357,8 @@ class GraspAgent:
             # Where the grasp will be, and where the tcp will be, when the fingers meet it.
             tc = self.close_rule.close_time
             g_then = _interpolate(traj, g_cur, self.dt, tc)
-            close = self.last_rule_close = self.close_rule.update(T_tcp, self.tcp_velocity, target,
-                                                                  pose9_to_matrix(g_then))
+            self.last_rule_inputs = (T_tcp, self.tcp_velocity.copy(), target, pose9_to_matrix(g_then))
+            close = self.last_rule_close = self.close_rule.update(*self.last_rule_inputs)
             if close:
                 self._set_phase("closing", t)
         # Near the grasp the gripper itself keeps the object in view; the gaze task would

@@ -109,7 +109,14 @@ class RLAgent:
         out = dict(self.last_base_action)
         b, t = self.base, float(self._obs["time"][0])
         if b.last_mode == "approach" and b.last_g_cur is not None:
-            close = self.decoder.close_vote(b.last_rule_close, a)
+            rule = b.last_rule_close
+            if b.last_rule_inputs is not None and a[2:8].any():
+                # The rule on the target and the grasp as the policy moved them.
+                T_tcp, v_tcp, target, g_then = b.last_rule_inputs
+                q = self._obs["q"]
+                rule = b.close_rule.revise(T_tcp, v_tcp, self.decoder.move(target, a, q),
+                                           self.decoder.move(g_then, a, q))
+            close = self.decoder.close_vote(rule, a)
             if close != bool(out.get("close", False)):
                 b.override_close(close, t)
                 out["close"] = close

@@ -11,7 +11,10 @@ The action is 9 numbers, each clipped to [-1, 1] (:data:`ACTION_DIM`, the paper'
   and a rotation vector (scaled by ``max_rotation_deg``), both in base-frame axes, the
   rotation about the target's own origin;
 * ``a[8]``: ``A_gripper``, added to the close rule's vote (see
-  :class:`~dynamoma.policy.config.ActionConfig`).
+  :class:`~dynamoma.policy.config.ActionConfig`). The rule judges the tcp against the
+  target and the predicted grasp *moved by the arm residual* (:meth:`ActionDecoder.move`):
+  the residual says where the policy believes the grasp is, so a policy that corrects the
+  target (a biased camera, a lagging prediction) is not also made to out-vote the rule.
 
 With ``a = 0`` the tcp target, its twist, the gaze point and the close decision are the
 base agent's own, and the base task asks the base to keep its velocity. The residuals act
@@ -56,6 +59,16 @@ class ActionDecoder:
         vote = self.config.close_bias if rule_close else -self.config.close_bias
         return bool(vote + a[8] > 0.0)
 
+    def move(self, T: np.ndarray, action: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Pose ``T`` (4x4, world) moved by the arm residual of ``action`` in configuration
+        ``q``: translated by it and turned about its own origin, in base-frame axes."""
+        a, c = self.clip(action), self.config
+        R_wb = base_frame(np.asarray(q, float))[:3, :3]
+        out = np.array(T, float)
+        out[:3, 3] += R_wb @ (c.max_position * a[2:5])
+        out[:3, :3] = so3_exp(R_wb @ (np.radians(c.max_rotation_deg) * a[5:8])) @ out[:3, :3]
+        return out
+
     def decode(self, base_action: dict, action: np.ndarray, q: np.ndarray, base_velocity: np.ndarray,
                phase: str) -> dict:
         """The environment action: ``base_action`` (the base agent's, a dict with
@@ -68,11 +81,7 @@ class ActionDecoder:
         if phase not in ACTIVE_PHASES:
             return out
         c = self.config
-        R_wb = base_frame(np.asarray(q, float))[:3, :3]
-        T = np.array(base_action["tcp_target"], float)
-        T[:3, 3] += R_wb @ (c.max_position * a[2:5])
-        T[:3, :3] = so3_exp(R_wb @ (np.radians(c.max_rotation_deg) * a[5:8])) @ T[:3, :3]
-        out["tcp_target"] = T
+        out["tcp_target"] = self.move(base_action["tcp_target"], a, q)
         if base_action.get("base_command") is None:
             out["base_command"] = np.asarray(base_velocity, float) + np.array([c.max_base_v, c.max_base_omega]) * a[:2]
         return out

@@ -108,6 +108,7 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "frame_dropout": (0.0, 1.0),
     "min_visible_pixels": (1, 2048 * 2048),
     "detector_period": (1, 50),
+    "camera_position_bias": (-0.2, 0.2),
     "fault_blackout": (0.0, 1e5),
     "fault_empty_grasps": (0.0, 1e5),
     "fault_detector_error": (0.0, 1e5),
@@ -115,6 +116,8 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "fault_object_lost_at": (0.0, 1e5),
     "seed": (0, 2**63 - 1),
 }
+#: Signed 3-vector fields (each component within the field's _LIMITS).
+_VECTORS = {"camera_position_bias"}
 _POSITIVE = {"sway_ramp_time", "blend_acceleration", "blend_jerk", "standoff_deceleration", "control_dt",
              "physics_dt"}
 _WHY = {
@@ -180,7 +183,11 @@ class Scenario:
     target mask, ``frame_dropout`` (probability that a wrist frame is lost),
     ``min_visible_pixels`` (target pixels needed to count the object as seen in camera
     mode), ``detector_period`` (control steps from one grasp-detector frame to the next;
-    the wrist camera and the object pose are observed every step).
+    the wrist camera and the object pose are observed every step),
+    ``camera_position_bias`` (m, camera frame; default none) an error of the wrist camera's
+    extrinsic calibration: the robot believes its camera sits this far from where it is, so
+    everything it locates through the camera (the observed object pose and centre, the grasp
+    candidates, the reported camera pose) is off by that vector, turned into the world.
 
     Injected faults (none by default; see :mod:`dynamoma.sim.faults` and
     ``docs/reliability.md``): ``[start, end)`` windows in seconds of episode time (an
@@ -252,6 +259,7 @@ class Scenario:
     frame_dropout: float = 0.0
     min_visible_pixels: int = 20
     detector_period: int = 1
+    camera_position_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # injected faults (dynamoma.sim.faults): [start, end) windows in s, [0, 0] = none
     fault_blackout: tuple[float, float] = (0.0, 0.0)
     fault_empty_grasps: tuple[float, float] = (0.0, 0.0)
@@ -281,6 +289,14 @@ class Scenario:
             if isinstance(d, str):
                 if not isinstance(v, str):
                     fail(f.name, f"must be a string, got {v!r}")
+                continue
+            if f.name in _VECTORS:
+                if not (isinstance(v, (tuple, list)) and len(v) == 3 and all(_is_real(x) for x in v)):
+                    fail(f.name, f"must be an [x, y, z] vector of numbers (not booleans), got {v!r}")
+                v = tuple(float(x) for x in v)
+                put(f.name, v)
+                if not all(math.isfinite(x) and lo <= x <= hi for x in v):
+                    fail(f.name, f"must have finite components in [{lo}, {hi}], got {v!r}")
                 continue
             if isinstance(d, tuple):
                 if not (isinstance(v, (tuple, list)) and len(v) == 2 and all(_is_real(x) for x in v)):

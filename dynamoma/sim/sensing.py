@@ -19,8 +19,8 @@ detector (or the annotation proposals) and the fusion run every
 ``scenario.detector_period`` control steps; in between, the last candidates and fused
 grasps (``g_cur``, ``grasp_features``) are carried rigidly along the observed object pose,
 as a robot would between two frames of a slower detector. While the object is visible its pose is observed with the scenario's pose
-noise (``obs_position_noise`` m, ``obs_rotation_noise_deg`` deg, per frame, independent);
-otherwise ``object_pose`` and ``object_position`` hold the **last observed value** and
+noise (``obs_position_noise`` m, ``obs_rotation_noise_deg`` deg, per frame, independent)
+and the camera's calibration error (``camera_position_bias``, one fixed offset); otherwise ``object_pose`` and ``object_position`` hold the **last observed value** and
 ``object_age`` says how old it is (s); before the first sighting they are NaN and the age
 is ``inf``. Nothing in the observation is ground truth.
 """
@@ -99,6 +99,8 @@ class Sensing:
         q = world.q()
         T_cam = robot.pose(robot.frames.camera, q)
         T_tcp = robot.pose(robot.frames.tcp)
+        # A miscalibrated camera: what it locates is off by its believed offset (world).
+        shift = T_cam[:3, :3] @ np.asarray(sc.camera_position_bias) if any(sc.camera_position_bias) else None
         faults, t = self.faults, world.time
         frame_ok = not (sc.frame_dropout > 0 and self._rng.random() < sc.frame_dropout)
         if not frame_ok:
@@ -112,6 +114,10 @@ class Sensing:
             grasps, visible, extra = self._camera(world, T_cam, frame_ok, detect)
         else:
             grasps, visible = self._annotation_candidates(world, T_cam, frame_ok, detect)
+        if shift is not None and len(grasps):
+            T = grasps.transforms.copy()
+            T[:, :3, 3] += shift
+            grasps = GraspSet(T, grasps.scores, grasps.widths)
         if visible and faults.object_lost(t):
             faults.count("object_lost_frames")
             grasps, visible = GraspSet.empty(), False
@@ -123,6 +129,8 @@ class Sensing:
             T_true = world.object_pose()
             R = so3_exp(self._rng.normal(0.0, np.radians(sc.obs_rotation_noise_deg), 3), check=False) @ T_true[:3, :3]
             T_obj = make_transform(R, T_true[:3, 3] + self._rng.normal(0.0, sc.obs_position_noise, 3), check=False)
+            if shift is not None:
+                T_obj[:3, 3] += shift
             self._last_pose, self._last_seen = T_obj, world.time
         if detect or self._latest is None:
             t0 = time.perf_counter()
@@ -150,7 +158,7 @@ class Sensing:
         obs = {
             "q": q,
             "tcp_pose": T_tcp,
-            "camera_pose": T_cam,
+            "camera_pose": T_cam if shift is None else make_transform(T_cam[:3, :3], T_cam[:3, 3] + shift, check=False),
             "object_pose": T_last.copy(),
             # The observed centre moves with the observed pose (same noise).
             "object_position": T_last[:3, :3] @ world.center_in_mesh + T_last[:3, 3],

@@ -60,3 +60,17 @@ def test_fingers_that_close_on_nothing_during_the_lift_reopen():
         agent._lift_target = make_transform(R_GRASP, np.array([1.0, 0.0, 0.95]))
         a = agent.act(_obs(0.02, opening))
         assert agent.phase == phase and a["close"] == (phase == "lift")
+
+
+def test_the_close_rule_can_be_revised_on_other_inputs():
+    from dynamoma.agents.model_based import CloseRule
+
+    rule = CloseRule(hold_steps=2)
+    at = make_transform(R_GRASP, [1.0, 0.0, 0.8])
+    off = make_transform(R_GRASP, [1.0, 0.05, 0.8])  # 5 cm away: beyond every tolerance
+    still = np.zeros(3)
+    assert not rule.update(at, still, at, at)  # one step near: not yet
+    assert not rule.update(at, still, off, off)  # ... then not near: the count restarts
+    assert rule.revise(at, still, at, at)  # the same step on the moved inputs: the second near step
+    assert not rule.revise(at, still, off, off)  # and back: revising twice replaces, never adds
+    assert rule.update(at, still, at, at) is False and rule.update(at, still, at, at) is True

@@ -49,6 +49,16 @@ def test_close_vote_follows_the_rule_at_zero_and_can_override_it():
     assert not dec.close_vote(True, veto) and dec.close_vote(False, force)
 
 
+def test_move_is_the_arm_residual_of_the_decoded_target():
+    dec = ActionDecoder()
+    q = np.r_[0.3, -0.2, 0.7, np.zeros(6), 0.085]
+    a = np.random.default_rng(1).uniform(-1, 1, ACTION_DIM)
+    T0 = _base_action()["tcp_target"]
+    out = dec.decode(_base_action(), a, q, np.zeros(2), "approach")
+    np.testing.assert_array_equal(dec.move(T0, a, q), out["tcp_target"])
+    np.testing.assert_array_equal(dec.move(T0, np.zeros(ACTION_DIM), q), T0)
+
+
 @pytest.mark.parametrize("bad", [np.full(ACTION_DIM, np.nan), np.zeros(ACTION_DIM - 1), [[0.0] * 9, [0.0] * 9]])
 def test_bad_actions_raise(bad):
     with pytest.raises(ValueError, match="policy action"):

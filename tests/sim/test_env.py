@@ -202,6 +202,38 @@ def test_a_slower_detector_carries_its_grasps_along_the_observed_pose(cache):
     assert carried >= 10
 
 
+@pytest.mark.parametrize("source", ["annotations", "camera"])
+def test_a_miscalibrated_camera_shifts_everything_it_locates(cache, source):
+    bias = np.array([0.02, -0.01, 0.03])  # m, camera frame
+    sc = _static(steps=30, objects=OBJECTS[1:]).replace(start_distance=(1.15, 1.25), height=(0.55, 0.65))
+    runs = []
+    for b in (np.zeros(3), bias):
+        env = DommEnv(sc.replace(camera_position_bias=tuple(b)), grasp_source=source, cache_dir=cache)
+        obs, _ = env.reset(seed=3)
+        seen = []
+        for _ in range(5):
+            obs, *_ = env.step({"tcp_target": _hold_pose(env)})
+            seen.append(obs)
+        runs.append(seen)
+        env.close()
+    for ref, off in zip(*runs):
+        shift = ref["camera_pose"][:3, :3] @ bias  # the same robot motion: only the belief moves
+        assert ref["object_visible"][0] and off["object_visible"][0]
+        np.testing.assert_allclose(off["camera_pose"][:3, 3] - ref["camera_pose"][:3, 3], shift, atol=1e-12)
+        np.testing.assert_allclose(off["object_pose"][:3, 3] - ref["object_pose"][:3, 3], shift, atol=1e-12)
+        np.testing.assert_allclose(off["object_pose"][:3, :3], ref["object_pose"][:3, :3], atol=1e-12)
+        if source == "annotations":  # the same candidates, moved (camera mode: a re-fit of the moved cloud)
+            m = ref["candidates_mask"].astype(bool)
+            np.testing.assert_allclose(off["candidates"][m, :3] - ref["candidates"][m, :3], np.broadcast_to(
+                shift, (m.sum(), 3)), atol=1e-12)
+        if ref["g_cur_valid"][0]:
+            assert np.linalg.norm(off["g_cur"][:3] - ref["g_cur"][:3] - shift) < 0.01
+    with pytest.raises(ValueError, match="camera_position_bias"):
+        preset("frontal").replace(camera_position_bias=(0.0, 0.3, 0.0))
+    with pytest.raises(ValueError, match="camera_position_bias"):
+        preset("frontal").replace(camera_position_bias=(0.0, 0.1))
+
+
 def test_a_lost_object_is_searched_for_about_where_it_was_seen():
     """Lost: turn toward the last sighting (left, below the tcp), then sweep about it; a
     second loss starts the sweep anew."""
