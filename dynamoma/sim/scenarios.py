@@ -414,6 +414,7 @@ class Scenario:
 _LATER_FIELDS: dict[str, Any] = {
     "hold_timeconst": 0.0, "fault_blackout": (0.0, 0.0), "fault_empty_grasps": (0.0, 0.0),
     "fault_detector_error": (0.0, 0.0), "fault_solver_failure": (0.0, 0.0), "fault_object_lost_at": 0.0,
+    "camera_position_bias": (0.0, 0.0, 0.0),
 }
 
 #: The training simplifications (scenario field overrides, e.g.

@@ -60,3 +60,13 @@ def test_a_variant_agent_names_its_missing_weights_and_refuses_another_variants(
     assert make_agent("dynamoma-rl-kf", checkpoint=path).config == cfg
     with pytest.raises(ValueError, match="kf.pt.*not as the 'gamma' variant"):
         make_agent("gamma", checkpoint=path)
+
+
+def test_the_shipped_weights_load_as_their_variant():
+    shipped = [n for n in VARIANTS if (AGENTS[n].default_checkpoint()).is_file()]
+    assert {"dynamoma-rl", "dynamoma-rl-kf"} <= set(shipped)
+    for name in shipped:
+        agent = make_agent(name)
+        want = variant_policy(name, agent.config)
+        assert (agent.config.base, agent.config.observation) == (want.base, want.observation), name
+        assert agent.policy.meta["stage"] == "finetune", name  # the deployable, last stage

@@ -228,6 +228,17 @@ def test_a_miscalibrated_camera_shifts_everything_it_locates(cache, source):
                 shift, (m.sum(), 3)), atol=1e-12)
         if ref["g_cur_valid"][0]:
             assert np.linalg.norm(off["g_cur"][:3] - ref["g_cur"][:3] - shift) < 0.01
+    # Off by default and then left out of to_dict: the presets keep the digests of the
+    # committed records (which can still be resumed and paired).
+    import json
+    from pathlib import Path
+
+    from dynamoma.sim.records import scenario_digest
+
+    assert "camera_position_bias" not in preset("frontal").to_dict()
+    records = Path(__file__).parents[2] / "docs/benchmark/domm_v5_camera_200_predictor.jsonl"
+    rec = next(r for r in map(json.loads, records.open()) if r["setting"] == "frontal")
+    assert scenario_digest(preset("frontal").to_dict()) == rec["scenario_digest"]
     with pytest.raises(ValueError, match="camera_position_bias"):
         preset("frontal").replace(camera_position_bias=(0.0, 0.3, 0.0))
     with pytest.raises(ValueError, match="camera_position_bias"):
