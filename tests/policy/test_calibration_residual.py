@@ -16,21 +16,18 @@ STATIC = dict(speed=(0.0, 0.0), start_distance=(1.15, 1.25), height=(0.55, 0.65)
               **TRAINING_SIMPLIFICATIONS)
 
 
-def _correcting(agent_box, scale):
-    """A policy that moves the tcp target by -scale x the bias (the calibration it knows)."""
-    def policy(features):
-        a, obs = np.zeros(9), agent_box[0]._obs
-        R_wb = base_frame(obs["q"])[:3, :3]
-        a[2:5] = -scale * R_wb.T @ (obs["camera_pose"][:3, :3] @ BIAS) / agent_box[0].decoder.config.max_position
-        return a
-    return policy
-
-
 def _outcomes(bias, scale, seeds=range(9000, 9008)):
     env = DommEnv(replace(preset("frontal"), camera_position_bias=tuple(bias), **STATIC), grasp_source="annotations")
-    box: list = []
-    agent = RLAgent(policy=_correcting(box, scale), config=None)
-    box.append(agent)
+    agent = RLAgent(policy=lambda f: np.zeros(9))
+
+    def correcting(features):
+        """Move the tcp target by -scale x the bias (a policy that knows the calibration)."""
+        a, obs = np.zeros(9), agent._obs
+        R_wb = base_frame(obs["q"])[:3, :3]
+        a[2:5] = -scale * R_wb.T @ (obs["camera_pose"][:3, :3] @ BIAS) / agent.decoder.config.max_position
+        return a
+
+    agent.policy = correcting
     out = []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
