@@ -50,21 +50,21 @@ def test_reachmm_sees_the_object_in_the_base_frame_and_no_grasp():
 
 
 def test_a_variant_agent_names_its_missing_weights_and_refuses_another_variants(tmp_path, monkeypatch):
-    with pytest.raises(FileNotFoundError, match="gamma.pt"):
-        make_agent("gamma")
+    with pytest.raises(FileNotFoundError, match="reachmm.pt"):  # no weights ship for it
+        make_agent("reachmm")
     cfg = variant_policy("dynamoma-rl-kf")
     dims = FeatureBuilder(cfg.observation, 8).dims()
     kw = {"hidden_dims": [16], "obs_normalization": True, "set_width": 8,
           "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1}}
     path = save_policy(tmp_path / "kf.pt", build_model(list(dims), dims, kw), cfg, list(dims), dims, kw)
     assert make_agent("dynamoma-rl-kf", checkpoint=path).config == cfg
-    with pytest.raises(ValueError, match="kf.pt.*not as the 'gamma' variant"):
-        make_agent("gamma", checkpoint=path)
+    with pytest.raises(ValueError, match="kf.pt.*not as the 'reachmm' variant"):
+        make_agent("reachmm", checkpoint=path)
 
 
 def test_the_shipped_weights_load_as_their_variant():
     shipped = [n for n in VARIANTS if (AGENTS[n].default_checkpoint()).is_file()]
-    assert {"dynamoma-rl", "dynamoma-rl-kf"} <= set(shipped)
+    assert {"dynamoma-rl", "dynamoma-rl-kf", "gamma"} <= set(shipped)
     for name in shipped:
         agent = make_agent(name)
         want = variant_policy(name, agent.config)
