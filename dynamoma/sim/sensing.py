@@ -20,8 +20,8 @@ detector (or the annotation proposals) and the fusion run every
 grasps (``g_cur``, ``grasp_features``) are carried rigidly along the observed object pose,
 as a robot would between two frames of a slower detector. While the object is visible its pose is observed with the scenario's pose
 noise (``obs_position_noise`` m, ``obs_rotation_noise_deg`` deg, per frame, independent)
-and the camera's calibration error (``camera_position_bias``, one fixed offset); otherwise ``object_pose`` and ``object_position`` hold the **last observed value** and
-``object_age`` says how old it is (s); before the first sighting they are NaN and the age
+and the camera's calibration error (``camera_position_bias``, one fixed offset); otherwise
+``object_pose`` and ``object_position`` hold the **last observed value** and ``object_age`` says how old it is (s); before the first sighting they are NaN and the age
 is ``inf``. Nothing in the observation is ground truth.
 """
 
@@ -77,6 +77,8 @@ class Sensing:
         cam = robot.camera
         self.intrinsics = PinholeIntrinsics.from_fov(scenario.camera_width, scenario.camera_height, cam.fovy_deg)
         self.timing = {"render": 0.0, "perception": 0.0, "fusion": 0.0}
+        # The camera's calibration error (m, camera frame), None without one.
+        self._bias = np.asarray(scenario.camera_position_bias, float) if any(scenario.camera_position_bias) else None
         self._ranker: _AnnotationRanker | None = None
         self._view: tuple[float, float, float, float] | None = None  # see _in_view
 
@@ -100,7 +102,7 @@ class Sensing:
         T_cam = robot.pose(robot.frames.camera, q)
         T_tcp = robot.pose(robot.frames.tcp)
         # A miscalibrated camera: what it locates is off by its believed offset (world).
-        shift = T_cam[:3, :3] @ np.asarray(sc.camera_position_bias) if any(sc.camera_position_bias) else None
+        shift = None if self._bias is None else T_cam[:3, :3] @ self._bias
         faults, t = self.faults, world.time
         frame_ok = not (sc.frame_dropout > 0 and self._rng.random() < sc.frame_dropout)
         if not frame_ok:
@@ -158,7 +160,8 @@ class Sensing:
         obs = {
             "q": q,
             "tcp_pose": T_tcp,
-            "camera_pose": T_cam if shift is None else make_transform(T_cam[:3, :3], T_cam[:3, 3] + shift, check=False),
+            "camera_pose": T_cam if shift is None else make_transform(T_cam[:3, :3], T_cam[:3, 3] + shift,
+                                                                        check=False),
             "object_pose": T_last.copy(),
             # The observed centre moves with the observed pose (same noise).
             "object_position": T_last[:3, :3] @ world.center_in_mesh + T_last[:3, 3],
