@@ -499,7 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "'all' = frontal,lateral,chasing, the paper's three (the default)")
     s.add_argument("--controller", default="reactive",
                    help="one or more of reactive, lin, kf, oracle, dynamoma, dynamoma-rl, ... (comma-separated); "
-                        "NAME@FILE: agent NAME with the weights in FILE (e.g. dynamoma@out/predictor/predictor.pt)")
+                        "NAME@FILE: agent NAME with the weights in FILE (e.g. dynamoma@out/predictor/predictor.pt); "
+                        "MODULE:ATTR: your own agent (an importable factory; it gets info=None, see docs/domm.md)")
     s.add_argument("--trials", type=int, default=200, help="trials per setting and controller")
     s.add_argument("--scenario", help="a scenario file (TOML/YAML) replacing the presets (not with --setting)")
     s.add_argument("--seed-offset", type=int, default=None,

@@ -40,7 +40,7 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from dynamoma.agents import AGENTS, make_agent  # noqa: E402
+from dynamoma.agents import AGENTS, agent_info, make_agent  # noqa: E402
 from dynamoma.sim.env import DommEnv  # noqa: E402
 from dynamoma.sim.render import OVERLAY_COLOURS  # noqa: E402
 from dynamoma.sim.runner import wilson_interval  # noqa: E402
@@ -156,7 +156,7 @@ def run_episode(env: DommEnv, agent, seed: int, recorder: Recorder | None = None
     mode_seen, step, result = None, 0, None
     hooks = thinking(agent)
     while True:
-        action = agent.act(obs, info)
+        action = agent.act(obs, agent_info(agent, info))
         t = float(obs["time"][0])
         T_tcp = np.asarray(obs["tcp_pose"], float)
         g_cur = hooks.last_g_cur

@@ -40,6 +40,7 @@ None of this imports MuJoCo: the same agents drive a real robot given the same o
 
 from __future__ import annotations
 
+import importlib
 import inspect
 from collections import deque
 from dataclasses import dataclass
@@ -58,7 +59,7 @@ from dynamoma.kinematics.rotations import (
 from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, fit_object_twist
 from dynamoma.predict.interface import History
 
-__all__ = ["CloseRule", "ObjectTracker", "GraspAgent", "make_agent", "AGENTS"]
+__all__ = ["CloseRule", "ObjectTracker", "GraspAgent", "agent_info", "make_agent", "AGENTS"]
 
 #: s. The period over which a search step's yaw rate turns the tcp target (the DOMM
 #: control period).
@@ -210,6 +211,10 @@ class GraspAgent:
     """
 
     name = "base"
+    #: Whether the agent may read the environment's ``info`` (ground truth). Only the
+    #: oracle does; the benchmark, the example and the data collection hand every other
+    #: agent ``info=None`` (:func:`agent_info`).
+    privileged = False
 
     def __init__(
         self,
@@ -546,6 +551,7 @@ class OracleAgent(GraspAgent):
     (needs ``info["motion"]``, ``info["true_object_pose"]`` and ``info["time"]``)."""
 
     name = "oracle"
+    privileged = True
 
     def future(self, obs: dict, info: dict | None) -> np.ndarray:
         if info is None or "motion" not in info:
@@ -568,11 +574,20 @@ def make_agent(name: str, **kwargs) -> GraspAgent:
     """An agent by name (a key of :data:`AGENTS`: ``reactive``, ``lin``, ``kf``, ``oracle``,
     the learned ones). ``NAME@CHECKPOINT`` builds agent ``NAME`` with its weights from the
     file ``CHECKPOINT`` (a predictor for ``dynamoma``, a policy for ``dynamoma-rl``...), so
-    that a benchmark can compare checkpoints of one agent under their own names."""
+    that a benchmark can compare checkpoints of one agent under their own names.
+
+    ``MODULE:ATTR`` (e.g. ``my_lab.agents:MyAgent``) is a user's agent: ``ATTR`` of the
+    importable module ``MODULE``, called with ``kwargs``, must return an object with
+    ``reset()`` and ``act(obs, info) -> action`` (:mod:`dynamoma.sim.env`'s action). It is
+    handed ``info=None`` unless it sets ``privileged = True`` (then it is a ceiling, like
+    the oracle, and should be reported as one). Raises ``ValueError`` for an unknown name,
+    a module or attribute that cannot be found, and an object without those methods."""
+    if ":" in name and "@" not in name:
+        return _plugin_agent(name, kwargs)
     base, sep, checkpoint = name.partition("@")
     cls = AGENTS.get(base)
     if cls is None:
-        raise ValueError(f"unknown controller {base!r}; known: {sorted(AGENTS)}")
+        raise ValueError(f"unknown controller {base!r}; known: {sorted(AGENTS)}, or MODULE:ATTR for your own")
     if not sep:
         return cls(**kwargs)
     if not checkpoint:
@@ -580,3 +595,28 @@ def make_agent(name: str, **kwargs) -> GraspAgent:
     if "checkpoint" not in inspect.signature(cls).parameters:
         raise ValueError(f"controller {base!r} has no weights to load ({name!r})")
     return cls(checkpoint=checkpoint, **kwargs)
+
+
+def _plugin_agent(spec: str, kwargs: dict):
+    """The agent ``MODULE:ATTR`` (see :func:`make_agent`)."""
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"controller {spec!r}: write MODULE:ATTR, e.g. my_lab.agents:MyAgent")
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        raise ValueError(f"controller {spec!r}: cannot import {module!r} ({exc})") from exc
+    factory = getattr(mod, attr, None)
+    if not callable(factory):
+        raise ValueError(f"controller {spec!r}: {module!r} has no callable {attr!r}")
+    agent = factory(**kwargs)
+    missing = [f"{m}()" for m in ("reset", "act") if not callable(getattr(agent, m, None))]
+    if missing:
+        raise ValueError(f"controller {spec!r} built a {type(agent).__name__} without {' and '.join(missing)}")
+    return agent
+
+
+def agent_info(agent, info: dict | None) -> dict | None:
+    """What ``agent`` may see of the environment's ``info``: all of it for a privileged
+    agent (the oracle), nothing (``None``) for every other."""
+    return info if getattr(agent, "privileged", False) else None

@@ -47,14 +47,14 @@ def measure(grasp_source: str, setting: str, steps: int, seed: int = 0, detector
     episode = 0
     obs, info = env.reset(seed=seed)
     agent.reset()
-    env.step(agent.act(obs, info))  # warm-up: caches, solver set-up
+    env.step(agent.act(obs, None))  # warm-up: caches, solver set-up
     obs, info = env.reset(seed=seed)
     agent.reset()
     wall, parts = [], dict.fromkeys(COMPONENTS, 0.0)
     while len(wall) < steps:
         clocks = {**env._timing, **env.sensing.timing}
         ta = time.perf_counter()
-        action = agent.act(obs, info)
+        action = agent.act(obs, None)  # kf reads no ground truth
         tb = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
         wall.append(time.perf_counter() - ta)

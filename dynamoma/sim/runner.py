@@ -88,14 +88,14 @@ def play_episode(scenario: Scenario, controller: str, seed: int, grasp_source: s
     """Play episode ``seed`` of ``scenario`` with a freshly built agent; return the
     episode's ``EpisodeResult`` as a dict. Raises whatever the episode raises.
     ``env_cache`` (a dict) keeps one environment per (scenario, source, cache) between calls."""
-    from dynamoma.agents import make_agent
+    from dynamoma.agents import agent_info, make_agent
 
     env = cached_env(scenario, grasp_source, cache_dir, env_cache)
     agent = make_agent(controller)  # fresh per trial: no state carried between episodes
     obs, info = env.reset(seed=int(seed))
     agent.reset()
     while True:
-        obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+        obs, _, terminated, truncated, info = env.step(agent.act(obs, agent_info(agent, info)))
         if terminated or truncated:
             return asdict(info["result"])
 

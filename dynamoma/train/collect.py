@@ -106,7 +106,7 @@ def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
     agent's tracked grasp ``g_cur``, the observed object pose (the last sighting while the
     object is not seen, NaN before the first one) and the wrist-camera pose; only the
     target reads the simulator's motion."""
-    from dynamoma.agents import make_agent
+    from dynamoma.agents import agent_info, make_agent
 
     rng = np.random.default_rng([cfg.seed, seed, 7])
     agent = make_agent(cfg.agent, horizon=cfg.horizon, dt=cfg.dt)
@@ -122,7 +122,7 @@ def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
     buf_t, buf_g, buf_o, buf_c, cands, cmask, targets, steps = [], [], [], [], [], [], [], []
     k = 0
     while True:
-        a = agent.act(obs, info)
+        a = agent.act(obs, agent_info(agent, info))
         g = agent.last_g_cur  # the grasp the agent tracks (None while it searches)
         t = float(obs["time"][0])
         buf_t.append(t)
