@@ -296,7 +296,8 @@ def format_table(results: dict[str, dict[str, Any]], settings: Sequence[str]) ->
              f"{len(results)} controller(s) x {len(settings)} setting(s)"]
     cols = ["GraspSR %", "GazeSR %", "EStep", "HoldSR %", "Strict %"]
     widths = [19, 19, 12, 19, 19]
-    head = f"  {'controller':<12s} {'n':>4s}  " + "  ".join(f"{c:<{w}s}" for c, w in zip(cols, widths)) + "  Err"
+    nw = max([12, *map(len, results)])  # the name column fits the longest name
+    head = f"  {'controller':<{nw}s} {'n':>4s}  " + "  ".join(f"{c:<{w}s}" for c, w in zip(cols, widths)) + "  Err"
     for s in settings:
         present = [agg[s] for agg in results.values() if s in agg]
         limit = _one({str(a["episode_steps"]) for a in present}) if present else "?"
@@ -305,11 +306,11 @@ def format_table(results: dict[str, dict[str, Any]], settings: Sequence[str]) ->
         for ctrl, agg in results.items():
             a = agg.get(s)
             if a is None:
-                lines.append(f"  {ctrl:<12s} {'-':>4s}")
+                lines.append(f"  {ctrl:<{nw}s} {'-':>4s}")
                 continue
             cells = [_fmt_rate(a, "GraspSR"), _fmt_rate(a, "GazeSR"), _fmt_estep(a),
                      _fmt_rate(a, "HoldSR"), _fmt_rate(a, "StrictGraspSR")]
-            lines.append(f"  {ctrl:<12s} {a['trials']:4d}  "
+            lines.append(f"  {ctrl:<{nw}s} {a['trials']:4d}  "
                          + "  ".join(f"{c:<{w}s}" for c, w in zip(cells, widths)) + f"  {a['errors']:3d}")
     lines += [
         "",
