@@ -50,8 +50,12 @@ def test_reachmm_sees_the_object_in_the_base_frame_and_no_grasp():
 
 
 def test_a_variant_agent_names_its_missing_weights_and_refuses_another_variants(tmp_path, monkeypatch):
-    with pytest.raises(FileNotFoundError, match="reachmm.pt"):  # no weights ship for it
-        make_agent("reachmm")
+    import dynamoma.policy.variants as variants
+
+    with monkeypatch.context() as m:  # an installation without the variant's weights
+        m.setattr(variants, "WEIGHTS_DIR", tmp_path / "no_weights")
+        with pytest.raises(FileNotFoundError, match="no_weights/reachmm.pt"):
+            make_agent("reachmm")
     cfg = variant_policy("dynamoma-rl-kf")
     dims = FeatureBuilder(cfg.observation, 8).dims()
     kw = {"hidden_dims": [16], "obs_normalization": True, "set_width": 8,
@@ -64,7 +68,7 @@ def test_a_variant_agent_names_its_missing_weights_and_refuses_another_variants(
 
 def test_the_shipped_weights_load_as_their_variant():
     shipped = [n for n in VARIANTS if (AGENTS[n].default_checkpoint()).is_file()]
-    assert {"dynamoma-rl", "dynamoma-rl-kf", "gamma"} <= set(shipped)
+    assert {"dynamoma-rl", "dynamoma-rl-kf", "gamma", "reachmm"} <= set(shipped)
     for name in shipped:
         agent = make_agent(name)
         want = variant_policy(name, agent.config)
