@@ -236,6 +236,9 @@ def train_stage(cfg: StageConfig, out: str | os.PathLike, resume: bool = False, 
         train_cfg = _train_cfg(cfg, env.dims)
         runner_cls = DistillationRunner if cfg.stage == "student" else OnPolicyRunner
         runner = runner_cls(env, copy.deepcopy(train_cfg), log_dir=str(out), device="cpu")
+        # The run's git/ folder records the checkout of the dynamoma code that runs, not
+        # (rsl-rl's default) the one holding rsl-rl's install, which can be another's venv.
+        runner.logger.git_status_repos = [str(Path(__file__).resolve().parent)]
         curve: list[dict] = []
         start = 0
         if resume:

@@ -4,13 +4,16 @@ rollouts in this process, in worker processes and in Ray actors; a dead worker r
 import json
 import os
 import signal
+import subprocess
 import threading
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+import dynamoma
 from dynamoma import cli
 from dynamoma.policy.checkpoint import load_policy
 from dynamoma.policy.config import PolicyConfig
@@ -103,8 +106,17 @@ def _stage(iterations):
                        policy=PolicyConfig())
 
 
-def test_resume_reaches_the_uninterrupted_weights(tmp_path):
+def test_resume_reaches_the_uninterrupted_weights(tmp_path, monkeypatch):
+    import rsl_rl
+
+    # rsl-rl installed outside any checkout: the run still records the git state of the
+    # checkout whose dynamoma code ran (where that is one), not rsl-rl's.
+    monkeypatch.setattr(rsl_rl, "__file__", str(tmp_path / "site" / "rsl_rl" / "__init__.py"))
     full = train_stage(_stage(2), tmp_path / "full", progress=False)
+    src = Path(dynamoma.__file__).resolve().parent
+    top = subprocess.run(["git", "-C", str(src), "rev-parse", "--show-toplevel"], capture_output=True, text=True)
+    if top.returncode == 0:
+        assert [f.name for f in (tmp_path / "full" / "git").glob("*.diff")] == [f"{Path(top.stdout.strip()).name}.diff"]
     train_stage(_stage(1), tmp_path / "cut", progress=False)
     # Continued in a worker process: where the slots step may change on a resume.
     resumed = train_stage(replace(_stage(2), env=replace(EASY, workers=1)), tmp_path / "cut", resume=True,
