@@ -44,6 +44,7 @@ import importlib
 import inspect
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -570,7 +571,7 @@ AGENTS: dict[str, type[GraspAgent]] = {
 }
 
 
-def make_agent(name: str, **kwargs) -> GraspAgent:
+def make_agent(name: str, **kwargs) -> Any:
     """An agent by name (a key of :data:`AGENTS`: ``reactive``, ``lin``, ``kf``, ``oracle``,
     the learned ones). ``NAME@CHECKPOINT`` builds agent ``NAME`` with its weights from the
     file ``CHECKPOINT`` (a predictor for ``dynamoma``, a policy for ``dynamoma-rl``...), so

@@ -25,7 +25,7 @@ from dynamoma.policy.actions import ActionDecoder
 from dynamoma.policy.config import PolicyConfig
 from dynamoma.policy.features import BaseState, FeatureBuilder
 
-__all__ = ["RLAgent", "base_state", "variant_agents"]
+__all__ = ["RLAgent", "base_state", "variant_agents", "zero_residual"]
 
 
 def base_state(agent: GraspAgent, obs: dict) -> BaseState:
@@ -141,3 +141,16 @@ def variant_agents() -> dict[str, type[RLAgent]]:
     return {name: type(f"RLAgent[{name}]", (RLAgent,), {"name": name, "__doc__": f"The {name!r} policy variant."})
             for name in VARIANTS if name != RLAgent.name}
 
+
+
+def zero_residual(variant: str = "dynamoma-rl") -> RLAgent:
+    """Variant ``variant``'s agent with a policy that always outputs 0: the base agent's
+    targets and close decisions, plus the base-command task asking the base to keep its
+    measured velocity. The control that a trained variant's residuals are measured
+    against, e.g. ``dynamoma benchmark --controller dynamoma.agents.rl:zero_residual,dynamoma``.
+    Raises ``ValueError`` for an unknown variant."""
+    from dynamoma.policy.actions import ACTION_DIM
+    from dynamoma.policy.variants import variant_policy
+
+    zeros = np.zeros(ACTION_DIM)
+    return RLAgent(policy=lambda features: zeros, config=variant_policy(variant))

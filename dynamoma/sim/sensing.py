@@ -21,7 +21,8 @@ grasps (``g_cur``, ``grasp_features``) are carried rigidly along the observed ob
 as a robot would between two frames of a slower detector. While the object is visible its pose is observed with the scenario's pose
 noise (``obs_position_noise`` m, ``obs_rotation_noise_deg`` deg, per frame, independent)
 and the camera's calibration error (``camera_position_bias``, one fixed offset); otherwise
-``object_pose`` and ``object_position`` hold the **last observed value** and ``object_age`` says how old it is (s); before the first sighting they are NaN and the age
+``object_pose`` and ``object_position`` hold the **last observed value** and
+``object_age`` says how old it is (s); before the first sighting they are NaN and the age
 is ``inf``. Nothing in the observation is ground truth.
 """
 

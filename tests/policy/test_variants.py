@@ -74,3 +74,13 @@ def test_the_shipped_weights_load_as_their_variant():
         want = variant_policy(name, agent.config)
         assert (agent.config.base, agent.config.observation) == (want.base, want.observation), name
         assert agent.policy.meta["stage"] == "finetune", name  # the deployable, last stage
+
+
+def test_zero_residual_is_the_variants_wrapper_with_a_zero_policy():
+    from dynamoma.agents.rl import zero_residual
+
+    agent = make_agent("dynamoma.agents.rl:zero_residual", variant="gamma")
+    assert agent.config == variant_policy("gamma") and not np.any(agent.policy({}))
+    assert zero_residual().config.base == "dynamoma"
+    with pytest.raises(ValueError, match="unknown policy variant 'telepathy'"):
+        zero_residual("telepathy")
