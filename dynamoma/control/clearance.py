@@ -34,16 +34,15 @@ import math
 
 import numpy as np
 
-from dynamoma.control.limits import Limit
+from dynamoma.control.limits import RowLimit
 
 __all__ = ["SelfClearance"]
 
 
-class SelfClearance(Limit):
+class SelfClearance(RowLimit):
     """One linearised row per (sphere, capsule) pair of ``robot.clearance`` (module doc)."""
 
     name = "clearance"
-    is_box = False
 
     def __init__(self, robot, margin: float = 0.0, gain: float = 0.5, activation: float = 0.05) -> None:
         model = robot.clearance
@@ -69,11 +68,7 @@ class SelfClearance(Limit):
                                  "(a joint moves the capsule and not the sphere)")
             cols = np.flatnonzero(mp & ~(ma & mb))
             self._columns.append((cols, ma[cols].tolist(), mb[cols].tolist()))
-        n = len(self.pairs)
-        self._G_far = np.zeros((n, robot.nu))
-        self._h_far = np.full(n, np.inf)
-        self._G_far.setflags(write=False)
-        self._h_far.setflags(write=False)
+        self.n_rows = len(self.pairs)
         self._names = [f"{self.name}:{sf}:{a}-{b}" for sf, _, a, b, _ in self.pairs]
 
     def clearances(self, state) -> np.ndarray:
@@ -95,14 +90,13 @@ class SelfClearance(Limit):
         n = None if dist < 1e-9 else (wx / dist, wy / dist, wz / dist)
         return dist - rs - rc - self.margin, s, n, P, A, B
 
-    def inequalities(self, state, dt, previous):
-        G = h = None
+    def fill_inequalities(self, G, h, state, dt, previous):
+        wrote = False
         for i, pair in enumerate(self.pairs):
             d, s, n, P, A, B = self._pair(state, *pair)
             if d > self.activation or n is None:
                 continue  # far apart, or no direction to keep them apart along
-            if G is None:
-                G, h = np.zeros_like(self._G_far), np.full(len(self.pairs), np.inf)
+            wrote = True
             cols, ma, mb = self._columns[i]
             J = state.jacobian(pair[0])
             nx, ny, nz = n
@@ -120,9 +114,7 @@ class SelfClearance(Limit):
                         rz -= f * (vz + wx * ey - wy * ex)
                 row[k] = -(nx * rx + ny * ry + nz * rz)
             h[i] = self.gain / dt * d if d > 0.0 else 0.0
-        if G is None:
-            return self._G_far, self._h_far
-        return G, h
+        return wrote
 
     def row_names(self, n_rows: int) -> list[str]:
         return list(self._names)

@@ -38,6 +38,7 @@ from dynamoma.control.limits import (
     BaseVelocityLimit,
     FloorClearance,
     Limit,
+    RowLimit,
     WheelSpeedLimit,
 )
 from dynamoma.control.solvers import make_solver
@@ -184,6 +185,14 @@ def _lazy(name: str) -> property:
 StepInfo.errors = _lazy("errors")  # type: ignore[assignment]
 StepInfo.active_limits = _lazy("active_limits")  # type: ignore[assignment]
 StepInfo.correction = _lazy("correction")  # type: ignore[assignment]
+
+
+def _violated(G: np.ndarray, u: np.ndarray, h: np.ndarray) -> bool:
+    """Whether ``G u <= h`` is violated beyond ``1e-6 (1 + |h|)`` in some row."""
+    r = G @ u
+    r -= h
+    # Rows with h = inf give -inf; the relative test only where the absolute one fails.
+    return r.max() > 1e-6 and bool((r > 1e-6 * (1.0 + np.abs(h))).any())
 
 
 def _correction_thunk(x: np.ndarray, xc: np.ndarray) -> Callable[[], float]:
@@ -350,6 +359,25 @@ class WholeBodyController:
         self._static_LH = np.stack([lo, hi])
         self._static_G = np.vstack(static_G) if static_G else None
         self._static_h = np.concatenate(static_h) if static_h else None
+        # Row limits that write in place (RowLimit's own inequalities()) get a fixed slot
+        # after the static rows, in a template of 0 / +inf rows; the other dynamic rows are
+        # stacked after them every step. _dynamic_ineq is kept in that order.
+        slotted = [lim for lim in self._dynamic_ineq
+                   if isinstance(lim, RowLimit) and type(lim).inequalities is RowLimit.inequalities]
+        self._dynamic_ineq = slotted + [lim for lim in self._dynamic_ineq if lim not in slotted]
+        n0 = 0 if self._static_h is None else len(self._static_h)
+        m = n0 + sum(lim.n_rows for lim in slotted)
+        Gt, ht = np.zeros((m, nu)), np.full(m, np.inf)
+        if n0:
+            Gt[:n0], ht[:n0] = self._static_G, self._static_h
+        self._slots, k = [], n0
+        for lim in slotted:
+            self._slots.append((lim, slice(k, k + lim.n_rows), isinstance(lim, (FloorClearance, SelfClearance))))
+            k += lim.n_rows
+        Gt.setflags(write=False)
+        ht.setflags(write=False)
+        self._template = (Gt, ht) if m else (None, None)
+        self._template_parts = [(Gt[sl], ht[sl]) for _, sl, _ in self._slots]
         self._wheel = next((lim for lim in self._limits if isinstance(lim, WheelSpeedLimit)), None)
         # The wheel limit's matrix as floats (the robot's own, unless a user limit has another).
         W = None if self._wheel is None else self._wheel.W
@@ -360,7 +388,7 @@ class WholeBodyController:
         self._box_plan = [(lim, type(lim).bounds is ArmPositionLimit.bounds) for lim in self._dynamic_boxes]
         # Floor and self-clearance rows are softened together (the "floor" relaxation).
         self._relaxable = [isinstance(lim, (FloorClearance, SelfClearance)) for lim in self._dynamic_ineq]
-        self._rows_cache: tuple | None = None  # (parts, G, h) of the last step
+        self._rows_cache: tuple | None = None  # (other parts, G, h, finite, slots written) of the last step
 
     def task(self, name: str) -> Task:
         """The task called ``name`` (``ValueError`` naming the known ones otherwise)."""
@@ -498,49 +526,40 @@ class WholeBodyController:
         return z * z * (3.0 - 2.0 * z)
 
     def _rows(self, state, dt: float, prev: np.ndarray, skip_relaxable: bool = False):
-        """``(G, h, parts)``: the static rows stacked on the dynamic ones. When every part is
-        the same object as in the last step, the same stacked arrays are returned (so a
-        solver can tell that the rows did not change)."""
-        parts = []
-        for lim, relaxable in zip(self._dynamic_ineq, self._relaxable):
-            if skip_relaxable and relaxable:
-                parts.append(None)
-            else:
-                parts.append(lim.inequalities(state, dt, prev))
-        G, h = self._static_G, self._static_h
-        if not parts:
-            self._rows_finite = False
-            return G, h, parts
-        c = self._rows_cache
-        if c is not None and len(c[0]) == len(parts):
-            for a, b in zip(parts, c[0]):
-                if a is None or b is None:
-                    if a is not b:
-                        break
-                elif a[0] is not b[0] or a[1] is not b[1]:
-                    break
-            else:
+        """``(G, h, parts)``: the static rows, the row limits' slots, then the other dynamic
+        rows; ``parts`` is each dynamic limit's ``(G, h)`` (views for the slotted ones;
+        ``None`` for a skipped relaxable one that has no slot). When no row changed since
+        the last step, the same arrays are returned (a solver tells changed rows by
+        identity); otherwise new ones (the diagnostics keep them)."""
+        G, h = self._template
+        parts = self._template_parts
+        written = False
+        if self._slots:
+            Gn, hn = G.copy(), h.copy()
+            for lim, sl, relaxable in self._slots:
+                if not (skip_relaxable and relaxable):
+                    written |= lim.fill_inequalities(Gn[sl], hn[sl], state, dt, prev)
+            if written:
+                G, h = Gn, hn
+                parts = [(Gn[sl], hn[sl]) for _, sl, _ in self._slots]
+        others = [None if skip_relaxable and rel else lim.inequalities(state, dt, prev)
+                  for lim, rel in zip(self._dynamic_ineq[len(self._slots):], self._relaxable[len(self._slots):])]
+        if any(d is not None for d in others):
+            c = self._rows_cache
+            if (not written and c is not None and not c[4] and len(c[0]) == len(others)
+                    and all(a is b if a is None or b is None else (a[0] is b[0] and a[1] is b[1]) for a, b in zip(others, c[0]))):
                 self._rows_finite = c[3]
-                return c[1], c[2], parts
-        # Stack into new arrays (the diagnostics keep them; a solver tells changed rows by
-        # identity), static rows first.
-        dyn = [d for d in parts if d is not None]
-        n0 = 0 if G is None else G.shape[0]
-        m = n0 + sum(len(d[1]) for d in dyn)
-        Gn, hn = np.empty((m, self.robot.nu)), np.empty(m)
-        if G is not None:
-            Gn[:n0], hn[:n0] = G, h
-        k = n0
-        for dG, dh in dyn:
-            n = len(dh)
-            Gn[k : k + n], hn[k : k + n] = dG, dh
-            k += n
-        # Whether any row besides the static ones (the wheel rows) can bind: only those
-        # are checked after the solve.
-        finite = m > n0 and bool(np.minimum.reduce(hn[n0:]) < np.inf)
-        self._rows_cache = (parts, Gn, hn, finite)
-        self._rows_finite = finite
-        return Gn, hn, parts
+                return c[1], c[2], parts + others
+            dyn = [d for d in others if d is not None]
+            n0 = 0 if G is None else len(h)
+            G = np.vstack(([] if G is None else [G]) + [np.asarray(d[0], float) for d in dyn])
+            h = np.concatenate(([] if n0 == 0 else [h]) + [np.asarray(d[1], float) for d in dyn])
+            finite = written or bool(np.minimum.reduce(h[n0:]) < np.inf)
+            self._rows_cache = (others, G, h, finite, written)
+            self._rows_finite = finite
+            return G, h, parts + others
+        self._rows_finite = written
+        return G, h, parts + others
 
     def step(self, q: np.ndarray, targets: Targets | Mapping[str, Any] | None = None, dt: float | None = None):
         """One control step at configuration ``q``: returns ``(Command, StepInfo)``.
@@ -698,7 +717,7 @@ class WholeBodyController:
                 if ws > hmax:
                     xc[:2] *= hmax / ws
                     v, w = xc[:2].tolist()
-            if self._rows_finite and (G @ xc - h > 1e-6 * (1.0 + np.abs(h))).any():
+            if self._rows_finite and _violated(G, xc, h):
                 # Rows other than the wheel limits (already enforced above) are violated:
                 # the solver's answer is not trustworthy.
                 status, x = "constraint_violation", None

@@ -5,7 +5,8 @@ active) and one of
 
 * ``bounds(state, dt, previous) -> (lower, upper)`` (``is_box = True``; ``+-inf`` where it
   does not constrain), or
-* ``inequalities(state, dt, previous) -> (G, h)`` (``is_box = False``),
+* ``inequalities(state, dt, previous) -> (G, h)`` (``is_box = False``; a
+  :class:`RowLimit`, with a fixed number of rows, writes them in place instead),
 
 where ``previous`` is the last command sent (for acceleration limits). Box limits are
 intersected.
@@ -39,6 +40,7 @@ __all__ = [
     "WheelSpeedLimit",
     "AccelerationLimit",
     "LinearInequality",
+    "RowLimit",
     "FloorClearance",
     "frame_distance_bound",
     "intersect_boxes",
@@ -275,7 +277,31 @@ def frame_distance_bound(model, frame_a: int, frame_b: int) -> float:
     return bound
 
 
-class FloorClearance(Limit):
+class RowLimit(Limit):
+    """An inequality limit with a fixed number of rows ``n_rows``, most of them usually
+    inactive (``G`` row 0, ``h = +inf``).
+
+    Subclasses implement :meth:`fill_inequalities`, which writes the active rows into
+    arrays that the controller hands in already set to 0 and ``+inf``: the controller keeps
+    one slot per such limit in its stacked rows, so nothing is allocated or copied per
+    limit and step.
+    """
+
+    is_box = False
+    n_rows = 0
+
+    def fill_inequalities(self, G: np.ndarray, h: np.ndarray, state, dt: float, previous: np.ndarray) -> bool:
+        """Write the active rows into ``G`` (``n_rows x nu``, zeros) and ``h`` (``n_rows``,
+        ``+inf``); return whether any row was written."""
+        raise NotImplementedError
+
+    def inequalities(self, state, dt, previous):
+        G, h = np.zeros((self.n_rows, state.robot.nu)), np.full(self.n_rows, np.inf)
+        self.fill_inequalities(G, h, state, dt, previous)
+        return G, h
+
+
+class FloorClearance(RowLimit):
     """Guarded points of the robot stay above the floor: one linearised row per point.
 
     For a point at height ``z`` (world, m) with vertical Jacobian row ``J_z`` (1 x nu),
@@ -294,7 +320,6 @@ class FloorClearance(Limit):
     """
 
     name = "floor"
-    is_box = False
 
     def __init__(
         self,
@@ -324,11 +349,7 @@ class FloorClearance(Limit):
         #: Upper bounds (m) on each guarded frame's distance from the reference frame.
         self.reach = tuple(frame_distance_bound(robot.model, ref, robot.frame_id(f)) for f in frames)
         self._by_reach = sorted(zip(range(len(frames)), frames, self.reach), key=lambda t: -t[2])
-        n, nu = len(frames), robot.nu
-        self._G_far = np.zeros((n, nu))
-        self._h_far = np.full(n, np.inf)
-        self._G_far.setflags(write=False)
-        self._h_far.setflags(write=False)
+        self.n_rows = len(frames)
         self._names = [f"{self.name}:{f}" for f in frames]
 
     @classmethod
@@ -352,24 +373,21 @@ class FloorClearance(Limit):
         """Height (m, world) the guarded points are kept above: floor height + margin."""
         return self.floor_height + self.margin
 
-    def inequalities(self, state, dt, previous):
+    def fill_inequalities(self, G, h, state, dt, previous):
         z0 = self.floor_height + self.margin
         act = self.activation
         far = float(state.pose(self.reference)[2, 3]) - z0 - act
-        G = h = None
+        wrote = False
         for i, f, reach in self._by_reach:
             if reach < far:
                 break  # this one and the rest (closer to the reference) are high enough
             c = float(state.translation(f)[2]) - z0
             if c > act:
                 continue
-            if G is None:
-                G, h = np.zeros_like(self._G_far), np.full(len(self.frames), np.inf)
-            G[i] = -state.jacobian(f)[2]
+            np.negative(state.jacobian(f)[2], out=G[i])
             h[i] = self.gain / dt * c if c > 0.0 else 0.0
-        if G is None:
-            return self._G_far, self._h_far
-        return G, h
+            wrote = True
+        return wrote
 
     def row_names(self, n_rows: int) -> list[str]:
         return list(self._names)

@@ -216,7 +216,7 @@ class DAQPSolver(QPSolver):
             self._bu_x, self._bl_x, self._bu_g = self._bu[:n], self._bl[:n], self._bu[n:]
             self._sense = np.zeros(n + m, dtype=c_int)
             bu, bl = self._bounds(lb, ub, h, n, m)
-            A = np.ascontiguousarray(G, dtype=float) if m else np.zeros((0, n))
+            A = _writable(G) if m else np.zeros((0, n))
             model = self._daqp.Model()
             model.settings = {"primal_tol": self.eps_abs, "iter_limit": self.max_iter}
             flag, _ = model.setup(np.ascontiguousarray(H), np.ascontiguousarray(g), A, bu, bl, self._sense)
@@ -227,7 +227,7 @@ class DAQPSolver(QPSolver):
             bu, bl = self._bounds(lb, ub, h, n, m)
             A = None
             if m and G is not self._G:
-                A = np.ascontiguousarray(G, dtype=float)
+                A = _writable(G)
                 self._G = G
             self._model.update(H=H, f=g, A=A, bupper=bu, blower=bl)
         x, _, flag, info = self._model.solve()
@@ -236,6 +236,13 @@ class DAQPSolver(QPSolver):
             return QPResult(None, _DAQP_STATUS.get(flag, f"exitflag_{flag}"), int(info["iterations"]))
         # daqp returns a new float array on every solve: no copy needed.
         return QPResult(np.asarray(x, dtype=float), "solved", int(info["iterations"]))
+
+
+def _writable(G: np.ndarray) -> np.ndarray:
+    """``G`` as a C-contiguous, writable float array (daqp's buffers must be writable; the
+    controller's constant rows are read-only): a copy only where needed."""
+    G = np.ascontiguousarray(G, dtype=float)
+    return G if G.flags.writeable else G.copy()
 
 
 _DAQP_STATUS = {

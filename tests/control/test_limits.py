@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from dynamoma.control import ControllerConfig, Targets, WholeBodyController
+from dynamoma.control.limits import FloorClearance, RowLimit
+from dynamoma.control.state import KinematicState
 from dynamoma.kinematics.rotations import make_transform, rot_z
 
 DT = 0.02
@@ -137,3 +139,47 @@ def test_velocity_scaling_and_custom_base_limits(robot):
         assert np.all(np.abs(cmd.arm) <= 0.5 * robot.arm_velocity_limit + 1e-9)
         q = robot.integrate(q, cmd.u, DT)
     assert cmd.v == pytest.approx(0.3, abs=1e-6)  # drives at the (reduced) limit
+
+
+class _SlowBase(RowLimit):
+    """A user row limit written in place: ``v <= 0.05`` once the tcp is below 0.9 m."""
+
+    name = "slow_base"
+    n_rows = 1
+
+    def fill_inequalities(self, G, h, state, dt, previous):
+        if state.pose(state.robot.frames.tcp)[2, 3] > 0.9:
+            return False
+        G[0, 0], h[0] = 1.0, 0.05
+        return True
+
+
+class _SlowBaseRows(FloorClearance):
+    """A floor limit whose own ``inequalities`` returns one row (``v <= 0.05``): it is stacked
+    as returned, not given a slot."""
+
+    name = "slow_base"
+
+    def inequalities(self, state, dt, previous):
+        G = np.zeros((1, state.robot.nu))
+        G[0, 0] = 1.0
+        return G, np.array([0.05])
+
+
+@pytest.mark.parametrize("limit", ["row_limit", "overridden"])
+def test_user_row_limits_bind_and_are_named(robot, limit):
+    ctrl = WholeBodyController(robot)
+    lim = _SlowBase() if limit == "row_limit" else _SlowBaseRows(robot, ["tool0"])
+    ctrl.add_limit(lim)
+    q = robot.ready()
+    T = robot.pose(robot.frames.tcp, q)
+    T[0, 3] += 1.0  # ahead: the base drives forward
+    cmd, info = ctrl.step(q, Targets(tcp=T), DT)
+    assert info.ok and cmd.v == pytest.approx(0.05, abs=1e-6)
+    assert any(a.startswith("slow_base") for a in info.active_limits), info.active_limits
+    # Its (G, h) as a plain limit are its one row; without it the base goes faster.
+    G, h = lim.inequalities(KinematicState(robot, q), DT, np.zeros(robot.nu))
+    assert G.shape == (1, robot.nu) and h[0] == 0.05
+    ctrl.remove_limit("slow_base")
+    cmd, info = ctrl.step(q, Targets(tcp=T), DT)
+    assert info.ok and cmd.v > 0.1
