@@ -68,7 +68,7 @@ def test_a_variant_agent_names_its_missing_weights_and_refuses_another_variants(
 
 def test_the_shipped_weights_load_as_their_variant():
     shipped = [n for n in VARIANTS if (AGENTS[n].default_checkpoint()).is_file()]
-    assert {"dynamoma-rl", "dynamoma-rl-kf", "dynamoma-rl-lin", "gamma", "reachmm", "no-sgrasp", "no-spred"} <= set(shipped)
+    assert set(shipped) == set(VARIANTS)  # every variant ships its weights
     for name in shipped:
         agent = make_agent(name)
         want = variant_policy(name, agent.config)
