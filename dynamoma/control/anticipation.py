@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import (
     align_grasp_flip,
     grasp_rotation_distance,
@@ -48,7 +49,7 @@ def _pose9(g: np.ndarray, name: str) -> np.ndarray:
     a = np.asarray(g, dtype=float)
     if a.shape[-1:] != (9,):
         raise ValueError(f"{name} must be 9-D grasp poses [x, y, z, r6], got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise ValueError(f"{name} contains NaN or inf")
     return a
 

@@ -28,7 +28,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from dynamoma.control.checks import all_finite, is_rotation
+from dynamoma.kinematics.checks import all_finite, is_rotation
 from dynamoma.control.config import ControllerConfig
 from dynamoma.control.clearance import SelfClearance
 from dynamoma.control.limits import (

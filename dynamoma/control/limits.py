@@ -32,6 +32,8 @@ import math
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
+
 __all__ = [
     "Limit",
     "ArmPositionLimit",
@@ -227,7 +229,7 @@ class LinearInequality(Limit):
         h = np.atleast_1d(np.asarray(h, dtype=float))
         if G.ndim != 2 or h.shape != (G.shape[0],):
             raise ValueError(f"LinearInequality: G {G.shape} and h {h.shape} do not match")
-        if not (np.all(np.isfinite(G)) and np.all(~np.isnan(h))):
+        if not (all_finite(G) and np.all(~np.isnan(h))):
             raise ValueError("LinearInequality: G must be finite and h not NaN")
         self.G, self.h, self.name = G, h, str(name)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix, so3_exp, so3_log
 
 __all__ = ["TargetSmoother"]
@@ -83,7 +84,7 @@ class TargetSmoother:
         its twist ``[v, w]`` (world axes). The first call starts at ``target`` unless
         :meth:`reset` gave a start pose."""
         T = np.asarray(target, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        if T.shape != (4, 4) or not all_finite(T):
             raise ValueError("TargetSmoother: target must be a finite 4x4 pose")
         if self.pose is None:
             self.reset(T)
@@ -104,7 +105,7 @@ class TargetSmoother:
             inp.target_velocity = [0.0] * 6
         else:
             tw = np.asarray(target_twist, dtype=float)
-            if tw.shape != (6,) or not np.all(np.isfinite(tw)):
+            if tw.shape != (6,) or not all_finite(tw):
                 raise ValueError("TargetSmoother: target twist must be 6 finite numbers")
             tb = np.concatenate([tw[:3], Rf.T @ tw[3:]])
             inp.target_velocity = np.clip(tb, -0.999 * self._vmax, 0.999 * self._vmax).tolist()

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.control.checks import all_finite
+from dynamoma.kinematics.checks import all_finite
 
 __all__ = [
     "QPResult",

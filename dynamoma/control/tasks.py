@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from dynamoma.control.checks import is_rotation
+from dynamoma.kinematics.checks import all_finite, is_rotation
 from dynamoma.kinematics.rotations import FLIP_Z
 
 __all__ = ["Task", "TcpPoseTask", "GazeTask", "BaseCommandTask", "PostureTask"]
@@ -41,7 +41,7 @@ def _weights(weight: float | Sequence[float], dim: int, name: str) -> np.ndarray
         w = np.full(dim, float(w))
     if w.shape != (dim,):
         raise ValueError(f"{name} weight must be a number or have shape ({dim},), got {w.shape}")
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
+    if not all_finite(w) or np.any(w < 0):
         raise ValueError(f"{name} weight must be finite and >= 0, got {w}")
     w = w.copy()
     w.setflags(write=False)  # change a weight with set_weight (the controller caches rows of it)

@@ -27,6 +27,8 @@ from typing import Literal, Sequence
 import numpy as np
 import pinocchio as pin
 
+from dynamoma.kinematics.checks import all_finite
+
 __all__ = ["DiffDriveParams", "CameraIntrinsics", "RobotFrames", "SelfClearanceModel", "RobotModel", "SHIPPED_ROBOT"]
 
 #: The shipped robot's description (URDF + sidecar TOML).
@@ -154,7 +156,7 @@ def _finite_vector(x: np.ndarray | Sequence[float], n: int, name: str) -> np.nda
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise ValueError(f"{name} contains NaN or inf: {a}")
     return a
 

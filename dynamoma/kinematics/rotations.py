@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
+
 __all__ = [
     "FLIP_Z",
     "skew",
@@ -52,7 +54,7 @@ def _as_float(x: np.ndarray, name: str, trailing: tuple[int, ...], check: bool =
         return a
     if a.shape[a.ndim - len(trailing):] != trailing:
         raise ValueError(f"{name} must have trailing shape {trailing}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise ValueError(f"{name} contains NaN or inf")
     return a
 

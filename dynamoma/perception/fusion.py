@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import FLIP_Z, invert_transform
 from dynamoma.perception.grasps import GraspSet, canonical_grasp_rotation
 
@@ -290,7 +291,7 @@ class GraspFusion:
         cfg = self.config
         if T_world_object is not None:
             T_wo = np.asarray(T_world_object, float)
-            if T_wo.shape != (4, 4) or not np.all(np.isfinite(T_wo)):
+            if T_wo.shape != (4, 4) or not all_finite(T_wo):
                 raise ValueError("T_world_object must be a finite 4x4 transform")
             self._T_wo = T_wo
         empty = grasps is None or len(grasps) == 0

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import FLIP_Z, align_grasp_flip, matrix_to_pose9, pose9_to_matrix
 
 __all__ = ["GraspSet", "canonical_grasp_rotation", "align_grasp_rotation"]
@@ -55,7 +56,7 @@ class GraspSet:
         if s.shape != (n,) or w.shape != (n,):
             raise ValueError(f"scores and widths must have shape ({n},), got {s.shape} and {w.shape}")
         for name, a in (("transforms", T), ("scores", s), ("widths", w)):
-            if not np.all(np.isfinite(a)):
+            if not all_finite(a):
                 raise ValueError(f"GraspSet {name} contains NaN or inf")
         self.transforms, self.scores, self.widths = T, s, w
 
@@ -124,7 +125,7 @@ class GraspSet:
     def transformed(self, T: np.ndarray) -> "GraspSet":
         """The same grasps expressed in another frame: ``T @ transforms`` (T is 4x4)."""
         T = np.asarray(T, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        if T.shape != (4, 4) or not all_finite(T):
             raise ValueError(f"T must be a finite 4x4 transform, got shape {T.shape}")
         return GraspSet(T @ self.transforms, self.scores.copy(), self.widths.copy())
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import grasp_rotation_distance, invert_transform
 from dynamoma.perception.grasps import GraspSet
 
@@ -75,7 +76,7 @@ class GraspMatcher:
         ``None``, i.e. the tcp pose is already in the object frame).
         """
         T = np.asarray(T_world_tcp, float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        if T.shape != (4, 4) or not all_finite(T):
             raise ValueError("T_world_tcp must be a finite 4x4 transform")
         if T_world_object is not None:
             T = invert_transform(np.asarray(T_world_object, float)) @ T
@@ -90,7 +91,7 @@ class GraspMatcher:
         rt = self.rot_tol if rot_tol is None else float(rot_tol)
         if len(self) == 0:
             T = np.asarray(T_world_tcp, float)
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            if T.shape != (4, 4) or not all_finite(T):
                 raise ValueError("T_world_tcp must be a finite 4x4 transform")
             return GraspMatch(-1, float("inf"), float("inf"), float("inf"), False)
         dp, dr = self.distances(T_world_tcp, T_world_object)

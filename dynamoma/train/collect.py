@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import invert_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
 from dynamoma.predict.data import ARRAY_FIELDS, DATA_FORMAT_VERSION, save_split
 from dynamoma.sim.scenarios import SETTINGS
@@ -96,7 +97,7 @@ def _ou_step(x: np.ndarray, rng, sigma: float, tau: float, dt: float) -> np.ndar
 def _pose9_or_nan(T) -> np.ndarray:
     """9-D pose of a 4x4 transform; NaN row for a pose not known yet (NaN in the observation)."""
     T = np.asarray(T, float)
-    return matrix_to_pose9(T) if np.all(np.isfinite(T)) else np.full(9, np.nan)
+    return matrix_to_pose9(T) if all_finite(T) else np.full(9, np.nan)
 
 
 def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:

@@ -1,4 +1,5 @@
-"""Cheap input checks of the controller's per-step path (finiteness, rotation blocks)."""
+"""Cheap input checks of the per-step paths (finiteness, rotation blocks): numpy's own
+checks cost more than the arithmetic they guard on arrays of a few numbers."""
 
 from __future__ import annotations
 
