@@ -129,19 +129,26 @@ def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> np.nd
     """
     r6 = _as_float(r6, "r6", (6,), check)
     a, b = r6[..., :3], r6[..., 3:]
-    na = np.linalg.norm(a, axis=-1, keepdims=True)
-    if check and np.any(na < eps):
+    # Norms as np.linalg.norm computes them (the same numbers, without its Python wrapper).
+    na = np.sqrt(np.add.reduce(a * a, axis=-1, keepdims=True))
+    if check and (na < eps).any():
         raise ValueError("6-D rotation has a zero first column")
     x = a / na
-    b = b - np.sum(x * b, axis=-1, keepdims=True) * x
-    nb = np.linalg.norm(b, axis=-1, keepdims=True)
-    if check and np.any(nb < eps):
+    b = b - np.add.reduce(x * b, axis=-1, keepdims=True) * x
+    nb = np.sqrt(np.add.reduce(b * b, axis=-1, keepdims=True))
+    if check and (nb < eps).any():
         raise ValueError("6-D rotation columns are parallel")
     y = b / nb
-    # x cross y, written out: np.cross costs more than the rest of this function on small batches
-    z = np.stack([x[..., 1] * y[..., 2] - x[..., 2] * y[..., 1], x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2],
-                  x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0]], axis=-1)
-    return np.stack([x, y, z], axis=-1)
+    out = np.empty(r6.shape[:-1] + (3, 3))
+    out[..., 0] = x
+    out[..., 1] = y
+    # x cross y, written out: np.cross and np.stack cost more than the arithmetic on small batches
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    out[..., 0, 2] = x1 * y2 - x2 * y1
+    out[..., 1, 2] = x2 * y0 - x0 * y2
+    out[..., 2, 2] = x0 * y1 - x1 * y0
+    return out
 
 
 def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
