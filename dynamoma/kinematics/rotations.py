@@ -46,6 +46,8 @@ __all__ = [
 #: Rotation by 180 degrees about z: right-multiplying a grasp rotation by it gives the
 #: same parallel-jaw grasp with the fingers swapped.
 FLIP_Z = np.diag([-1.0, -1.0, 1.0])
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 def _as_float(x: np.ndarray, name: str, trailing: tuple[int, ...], check: bool = True) -> np.ndarray:
@@ -84,13 +86,13 @@ def so3_exp(w: np.ndarray, check: bool = True) -> np.ndarray:
     """Rotation matrix of the rotation vector ``w`` (axis * angle, radians), Rodrigues.
     ``check=False`` skips the input checks (here and in the functions below that take it)."""
     w = _as_float(w, "w", (3,), check)
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = skew(w, check)
+    theta = np.sqrt(np.add.reduce(w * w, axis=-1))[..., None, None]  # np.linalg.norm's numbers
+    K = skew(w, check=False)
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
+    return _EYE3 + a * K + b * (K @ K)
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
