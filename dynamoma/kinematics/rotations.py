@@ -130,6 +130,8 @@ def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> np.nd
     rotation.
     """
     r6 = _as_float(r6, "r6", (6,), check)
+    if r6.size == 6:  # one rotation (most calls): the same arithmetic on Python floats
+        return _r6_one(r6, eps, check).reshape(r6.shape[:-1] + (3, 3))
     a, b = r6[..., :3], r6[..., 3:]
     # Norms as np.linalg.norm computes them (the same numbers, without its Python wrapper).
     na = np.sqrt(np.add.reduce(a * a, axis=-1, keepdims=True))
@@ -151,6 +153,23 @@ def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> np.nd
     out[..., 1, 2] = x2 * y0 - x0 * y2
     out[..., 2, 2] = x0 * y1 - x1 * y0
     return out
+
+
+def _r6_one(r6: np.ndarray, eps: float, check: bool) -> np.ndarray:
+    """:func:`r6_to_matrix` of one 6-D rotation, operation for operation (numpy sums three
+    numbers left to right too), so the same numbers to the last bit."""
+    a0, a1, a2, b0, b1, b2 = r6.reshape(6).tolist()
+    na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if check and na < eps:
+        raise ValueError("6-D rotation has a zero first column")
+    x0, x1, x2 = a0 / na, a1 / na, a2 / na
+    d = x0 * b0 + x1 * b1 + x2 * b2
+    b0, b1, b2 = b0 - d * x0, b1 - d * x1, b2 - d * x2
+    nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    if check and nb < eps:
+        raise ValueError("6-D rotation columns are parallel")
+    y0, y1, y2 = b0 / nb, b1 / nb, b2 / nb
+    return np.array(((x0, y0, x1 * y2 - x2 * y1), (x1, y1, x2 * y0 - x0 * y2), (x2, y2, x0 * y1 - x1 * y0)))
 
 
 def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
