@@ -142,7 +142,6 @@ def variant_agents() -> dict[str, type[RLAgent]]:
             for name in VARIANTS if name != RLAgent.name}
 
 
-
 def zero_residual(variant: str = "dynamoma-rl") -> RLAgent:
     """Variant ``variant``'s agent with a policy that always outputs 0: the base agent's
     targets and close decisions, plus the base-command task asking the base to keep its

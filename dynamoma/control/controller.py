@@ -364,6 +364,9 @@ class WholeBodyController:
         # stacked after them every step. _dynamic_ineq is kept in that order.
         slotted = [lim for lim in self._dynamic_ineq
                    if isinstance(lim, RowLimit) and type(lim).inequalities is RowLimit.inequalities]
+        for lim in slotted:
+            if not (isinstance(lim.n_rows, int) and lim.n_rows >= 0):
+                raise ValueError(f"limit {lim.name!r}: RowLimit.n_rows must be an int >= 0, got {lim.n_rows!r}")
         self._dynamic_ineq = slotted + [lim for lim in self._dynamic_ineq if lim not in slotted]
         n0 = 0 if self._static_h is None else len(self._static_h)
         m = n0 + sum(lim.n_rows for lim in slotted)
@@ -388,6 +391,8 @@ class WholeBodyController:
         self._box_plan = [(lim, type(lim).bounds is ArmPositionLimit.bounds) for lim in self._dynamic_boxes]
         # Floor and self-clearance rows are softened together (the "floor" relaxation).
         self._relaxable = [isinstance(lim, (FloorClearance, SelfClearance)) for lim in self._dynamic_ineq]
+        # The dynamic row limits without a slot, with whether each is relaxable.
+        self._others = list(zip(self._dynamic_ineq, self._relaxable))[len(self._slots):]
         self._rows_cache: tuple | None = None  # (other parts, G, h, finite, slots written) of the last step
 
     def task(self, name: str) -> Task:
@@ -537,13 +542,12 @@ class WholeBodyController:
         if self._slots:
             Gn, hn = G.copy(), h.copy()
             for lim, sl, relaxable in self._slots:
-                if not (skip_relaxable and relaxable):
-                    written |= lim.fill_inequalities(Gn[sl], hn[sl], state, dt, prev)
+                if not (skip_relaxable and relaxable) and lim.fill_inequalities(Gn[sl], hn[sl], state, dt, prev):
+                    written = True
             if written:
                 G, h = Gn, hn
                 parts = [(Gn[sl], hn[sl]) for _, sl, _ in self._slots]
-        others = [None if skip_relaxable and rel else lim.inequalities(state, dt, prev)
-                  for lim, rel in zip(self._dynamic_ineq[len(self._slots):], self._relaxable[len(self._slots):])]
+        others = [None if skip_relaxable and rel else lim.inequalities(state, dt, prev) for lim, rel in self._others]
         if any(d is not None for d in others):
             c = self._rows_cache
             if (not written and c is not None and not c[4] and len(c[0]) == len(others)

@@ -294,7 +294,9 @@ class RowLimit(Limit):
 
     def fill_inequalities(self, G: np.ndarray, h: np.ndarray, state, dt: float, previous: np.ndarray) -> bool:
         """Write the active rows into ``G`` (``n_rows x nu``, zeros) and ``h`` (``n_rows``,
-        ``+inf``); return whether any row was written."""
+        ``+inf``), each row ``G[i] u <= h[i]`` on the command ``u = [v (m/s), omega (rad/s),
+        qd_arm (rad/s)]``; return whether any row was written (a true value: the rows
+        changed this step)."""
         raise NotImplementedError
 
     def inequalities(self, state, dt, previous):

@@ -183,3 +183,12 @@ def test_user_row_limits_bind_and_are_named(robot, limit):
     ctrl.remove_limit("slow_base")
     cmd, info = ctrl.step(q, Targets(tcp=T), DT)
     assert info.ok and cmd.v > 0.1
+
+
+def test_a_row_limit_without_a_row_count_is_refused(robot):
+    bad = _SlowBase()
+    bad.n_rows = 1.5
+    ctrl = WholeBodyController(robot)
+    with pytest.raises(ValueError, match="'slow_base': RowLimit.n_rows must be an int >= 0"):
+        ctrl.add_limit(bad)
+    assert "slow_base" not in [lim.name for lim in ctrl.limits]  # the controller is unchanged
