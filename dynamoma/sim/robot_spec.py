@@ -116,34 +116,30 @@ def robot_spec(robot: RobotModel, gains: ActuatorGains = ActuatorGains()) -> muj
         spec.body(frame).add_site(name=f"site_{role}", size=[0.005, 0, 0], rgba=[1, 0, 0, 0.5], group=5)
 
     for name, lo, hi in zip(robot.arm_joints, robot.arm_lower, robot.arm_upper):
-        spec.add_actuator(
-            name=f"act_{name}",
-            target=name,
-            trntype=mujoco.mjtTrn.mjTRN_JOINT,
-            gaintype=mujoco.mjtGain.mjGAIN_FIXED,
-            biastype=mujoco.mjtBias.mjBIAS_AFFINE,
-            gainprm=[gains.arm_kp] + [0] * 9,
-            biasprm=[0, -gains.arm_kp, -gains.arm_kv] + [0] * 7,
-            ctrllimited=True,
-            ctrlrange=[lo, hi],
-        )
+        _position_actuator(spec, name, gains.arm_kp, gains.arm_kv, lo, hi)
     finger_max = robot.gripper_max / max(len(robot.gripper_joints), 1)
     for name in robot.gripper_joints:
         spec.joint(name).armature = gains.gripper_armature
-        spec.add_actuator(
-            name=f"act_{name}",
-            target=name,
-            trntype=mujoco.mjtTrn.mjTRN_JOINT,
-            gaintype=mujoco.mjtGain.mjGAIN_FIXED,
-            biastype=mujoco.mjtBias.mjBIAS_AFFINE,
-            gainprm=[gains.gripper_kp] + [0] * 9,
-            biasprm=[0, -gains.gripper_kp, -gains.gripper_kv] + [0] * 7,
-            ctrllimited=True,
-            ctrlrange=[0.0, finger_max],
-            forcelimited=True,
-            forcerange=[-gains.gripper_force, gains.gripper_force],
-        )
+        _position_actuator(spec, name, gains.gripper_kp, gains.gripper_kv, 0.0, finger_max,
+                           forcelimited=True, forcerange=[-gains.gripper_force, gains.gripper_force])
     return spec
+
+
+def _position_actuator(spec: mujoco.MjSpec, joint: str, kp: float, kv: float, lo: float, hi: float, **extra) -> None:
+    """A PD position servo ``act_<joint>`` on ``joint``: force ``kp (ctrl - q) - kv qdot``,
+    the control clipped to ``[lo, hi]``."""
+    spec.add_actuator(
+        name=f"act_{joint}",
+        target=joint,
+        trntype=mujoco.mjtTrn.mjTRN_JOINT,
+        gaintype=mujoco.mjtGain.mjGAIN_FIXED,
+        biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+        gainprm=[kp] + [0] * 9,
+        biasprm=[0, -kp, -kv] + [0] * 7,
+        ctrllimited=True,
+        ctrlrange=[lo, hi],
+        **extra,
+    )
 
 
 def set_configuration(robot: RobotModel, model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray) -> None:
