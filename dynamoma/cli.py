@@ -157,6 +157,13 @@ def _bench_env(args: argparse.Namespace) -> int:
     return bench_main(steps=args.steps, setting=args.setting, json_path=args.json, detector_period=args.detector_period)
 
 
+def _bench_train_env(args: argparse.Namespace) -> int:
+    from dynamoma.train.bench import main as bench_main
+
+    return bench_main(config=args.config, num_envs=args.num_envs, workers=args.workers, steps=args.steps,
+                      warmup=args.warmup, seed=args.seed, json_path=args.json)
+
+
 def _build_grasps(args: argparse.Namespace) -> int:
     from dynamoma.perception.annotations import build_cache, check_cache_dir
 
@@ -583,6 +590,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--detector-period", type=int, help="control steps between detector frames (default: the scenario's)")
     s.add_argument("--json", help="also write the figures to this JSON file")
     s.set_defaults(func=_bench_env)
+
+    s = sub.add_parser("bench-train-env", help="env steps per second of the vectorised training environment",
+                       description="Step the training environment (a stage config's [env], [policy] and [reward], "
+                       "or the teacher's defaults with the training simplifications) with seeded random residuals "
+                       "and print its env steps per second over all slots and workers (the learner not included).")
+    s.add_argument("--config", help="stage config TOML (default: the teacher's defaults, kf base agent)")
+    s.add_argument("--num-envs", type=int, help="slots (default: the config's)")
+    s.add_argument("--workers", type=int, help="worker processes, 0 = this process (default: the config's)")
+    s.add_argument("--steps", type=int, default=100, help="timed vector steps (each steps every slot once)")
+    s.add_argument("--warmup", type=int, default=10, help="untimed vector steps first")
+    s.add_argument("--seed", type=int, default=0, help="seed of the random residuals")
+    s.add_argument("--json", help="also write the figures to this JSON file")
+    s.set_defaults(func=_bench_train_env)
 
     s = sub.add_parser("build-grasps", help="compute and cache dense grasp annotations of YCB objects")
     s.add_argument("objects", nargs="*", help="object names (default: all)")

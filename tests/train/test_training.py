@@ -167,3 +167,18 @@ def test_stage_curves_plot_one_after_the_other(tmp_path):
         runs.append(d)
     out = plot_stages(runs, tmp_path / "stages.png")
     assert out.is_file() and out.stat().st_size > 1000
+
+
+def test_bench_train_env_reports_the_vector_envs_throughput(tmp_path, capsys):
+    out = tmp_path / "tput.json"
+    assert cli.main(["bench-train-env", "--num-envs", "2", "--workers", "0", "--steps", "3", "--warmup", "1",
+                     "--json", str(out)]) == 0
+    assert "env steps/s in all" in capsys.readouterr().out
+    saved = json.loads(out.read_text())
+    r = saved["result"]
+    assert (r["num_envs"], r["workers"], r["steps"]) == (2, 0, 3)
+    assert np.isfinite(r["env_steps_per_s"]) and r["env_steps_per_s"] > 0
+    assert r["env_steps_per_s"] == pytest.approx(2 * r["env_steps_per_s_per_slot"])
+    assert saved["env"]["scenario"]["detector_period"] == 2  # the training simplifications by default
+    assert cli.main(["bench-train-env", "--num-envs", "1", "--workers", "0", "--steps", "0"]) == 2
+    assert "steps >= 1" in capsys.readouterr().err
