@@ -2,6 +2,7 @@
 safe behaviour (issue 16, section 2)."""
 
 import os
+import json
 import tomllib
 from importlib.metadata import version
 from pathlib import Path
@@ -139,6 +140,55 @@ def test_checkpoint_whose_feature_values_differ_is_refused_by_evaluator_and_agen
     data = save_split(tmp_path / "test.npz", arrays, {"config": _collect_config(history_dt=0.02), "settings": ["frontal"]})
     with pytest.raises(ValueError, match=r"good.pt .*history_dt = 0.04 \(data: 0.02\)"):
         evaluate(str(data), checkpoints=[str(good)], latency_calls=0)
+
+
+def _moving_split(tmp_path, n=3):
+    """A tiny consistent data split: one episode of ``n`` frames 5 steps apart, the grasp
+    moving along x with an identity rotation."""
+    from dynamoma.predict.data import load_split, save_split
+
+    H, M, T = 12, 16, 8
+    pose = np.r_[0.0, 0.0, 0.5, 1, 0, 0, 0, 1, 0]  # identity rotation as 6-D
+    hist = np.tile(pose, (n, H, 1))
+    hist[..., 0] = np.linspace(0.0, 0.4, H)
+    arrays = {"times": np.tile(np.arange(H) * 0.04, (n, 1)), "grasps": hist, "object_poses": hist.copy(),
+              "camera_poses": np.tile(np.r_[0.0, 0.0, 1.0, 1, 0, 0, 0, 1, 0], (n, H, 1)),
+              "candidates": np.zeros((n, M, 10)), "candidates_mask": np.zeros((n, M), bool),
+              "target": np.tile(pose, (n, T, 1)), "episode": np.zeros(n, int), "step": np.arange(n) * 5,
+              **{k: np.zeros(n, int) for k in ("setting", "object", "seed")}}
+    path = save_split(tmp_path / "test.npz", arrays, {"config": _collect_config(), "settings": ["frontal"]})
+    return path, load_split(path)
+
+
+def test_evaluator_reports_the_other_selection_rules_as_rows(tmp_path):
+    from dynamoma.predict.evaluate import main as evaluate
+
+    ck = _checkpoint(tmp_path / "p.pt", meta={"data_meta": {"collect_config": _collect_config()},
+                                              "keep_ratio": 0.5})
+    data, _ = _moving_split(tmp_path)
+    out = tmp_path / "eval.json"
+    assert evaluate(str(data), checkpoints=[str(ck)], json_path=str(out), latency_calls=0) == 0
+    preds = json.loads(out.read_text())["predictors"]
+    assert preds["dynamoma"]["selection"] == "confidence"
+    for rule in ("argmax", "risk", "risk-sticky"):
+        row = preds[f"dynamoma:{rule}"]
+        assert row["selection_of"] == "dynamoma" and np.isfinite(row["all"]["ade_cm"]) and "frontal" in row
+
+
+def test_a_checkpoint_can_select_its_mode_by_risk(tmp_path):
+    from dynamoma.predict.diffusion import load_predictor
+    from dynamoma.predict.selection import mode_risks, sticky_risk_select
+
+    meta = {"data_meta": {"collect_config": _collect_config()}, "keep_ratio": 0.7, "selection": "risk"}
+    pred = load_predictor(_checkpoint(tmp_path / "risk.pt", meta=meta))
+    _, d = _moving_split(tmp_path)
+    p = pred.predict(d.history(0))
+    risks = mode_risks(p.trajectories[..., :3], p.confidences)
+    assert pred.selection == "risk" and p.selected == int(np.argmin(risks)) and np.allclose(p.risks, risks)
+    for previous in range(len(risks)):
+        assert pred.reselect(p, previous) == sticky_risk_select(risks, previous, 0.7)
+    with pytest.raises(ValueError, match="selection must be one of"):
+        load_predictor(_checkpoint(tmp_path / "bad.pt", meta={**meta, "selection": "vote"}))
 
 
 # ------------------------------------------------------------------ dependencies

@@ -87,10 +87,14 @@ class DynamomaAgent(GraspAgent):
             self.last_prediction = None
             return np.repeat(np.asarray(g, float)[None], self.horizon, axis=0)
         # Sticky selection: keep following the mode of the step before while it is about
-        # as confident as the best (the predictor's fitted keep_ratio).
+        # as good as the best (the predictor's rule and fitted keep_ratio).
         if self.last_prediction is not None:
-            keep = getattr(self.predictor, "keep_ratio", 1.0)
-            prediction.selected = sticky_select(prediction.confidences, self.last_prediction.selected, keep)
+            previous = self.last_prediction.selected
+            if hasattr(self.predictor, "reselect"):
+                prediction.selected = self.predictor.reselect(prediction, previous)
+            else:
+                keep = getattr(self.predictor, "keep_ratio", 1.0)
+                prediction.selected = sticky_select(prediction.confidences, previous, keep)
         self.last_prediction = prediction
         return prediction.best
 

@@ -9,7 +9,10 @@ extraction of :mod:`dynamoma.predict.features`; :func:`load_predictor` gives the
 for a checkpoint. ``predict(history)`` returns K trajectories (K x T x 9, world frame,
 step j = j * dt s after the newest history time), confidences (the sigmoid of the logits,
 normalised to sum to 1) and the index of the selected mode (the most confident one, or
-with ``select = "risk"`` the minimum-Bayes-risk one: see :meth:`PredictorCore.select`).
+with the training config's ``select = "risk"`` or the checkpoint meta's ``selection =
+"risk"`` the minimum-Bayes-risk one: :meth:`PredictorCore.select`,
+:mod:`dynamoma.predict.selection`); :meth:`LearnedPredictor.reselect` applies the sticky
+rule of a caller that predicts at every step.
 
 Determinism: the initial noise of every call comes from a generator seeded with
 ``seed``, so the same history always gives the same prediction (no hidden state).
@@ -31,7 +34,7 @@ from dynamoma.predict.checkpoint import check_feature_config, load_checkpoint, t
 from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore, Sampler
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
-from dynamoma.predict.selection import confidences
+from dynamoma.predict.selection import SELECTIONS, confidences, mode_risks, sticky_risk_select, sticky_select
 
 __all__ = [
     "LearnedPredictor", "DiffusionPredictor", "VanillaDiffusionPredictor", "RegressionPredictor",
@@ -51,9 +54,9 @@ def default_checkpoint() -> Path:
 class LearnedPredictor:
     """A :class:`Predictor` over a :class:`PredictorCore`; ``horizon`` and ``dt`` come from
     the feature configuration the network was trained with. ``temperature`` (of the
-    confidences) and ``keep_ratio`` (of the sticky selection a caller that predicts at
-    every step applies, :func:`dynamoma.predict.selection.sticky_select`) come from the
-    checkpoint's meta."""
+    confidences), ``selection`` (``"confidence"`` or ``"risk"``) and ``keep_ratio`` (of the
+    sticky selection a caller that predicts at every step applies, :meth:`reselect`) come
+    from the checkpoint's meta."""
 
     method: str = ""
 
@@ -68,6 +71,9 @@ class LearnedPredictor:
         # 1 (raw confidences, argmax) for checkpoints made before.
         self.temperature = float(self.meta.get("temperature", 1.0))
         self.keep_ratio = float(self.meta.get("keep_ratio", 1.0))
+        self.selection = str(self.meta.get("selection", "confidence"))
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"checkpoint meta: selection must be one of {SELECTIONS}, got {self.selection!r}")
         self._traced = None  # the batch-1 sampling pass, traced (see _sampler)
         core.model.eval()
 
@@ -123,8 +129,22 @@ class LearnedPredictor:
         out = []
         for f, tr, conf, k in zip(feats, traj, confs, selected):
             world = frame_to_world(tr, f.frame)
-            out.append(Prediction(trajectories=world, confidences=conf, selected=int(k)))
+            risks = mode_risks(world[..., :3], conf) if self.selection == "risk" else None
+            if risks is not None:
+                k = np.argmin(risks)
+            out.append(Prediction(trajectories=world, confidences=conf, selected=int(k), risks=risks))
         return out
+
+    def reselect(self, prediction: Prediction, previous: int | None) -> int:
+        """The mode of ``prediction`` to follow when the previous call's was ``previous``:
+        this predictor's selection rule, sticky with its ``keep_ratio``
+        (:mod:`dynamoma.predict.selection`)."""
+        if self.selection == "risk":
+            risks = prediction.risks
+            if risks is None:
+                risks = mode_risks(prediction.trajectories[..., :3], prediction.confidences)
+            return sticky_risk_select(risks, previous, self.keep_ratio)
+        return sticky_select(prediction.confidences, previous, self.keep_ratio)
 
     def _sampler(self, ctx, noise):
         """The batch-1 sampling pass as one frozen TorchScript graph (:class:`Sampler`),

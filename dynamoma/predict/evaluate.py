@@ -22,8 +22,10 @@ and over all frames:
   ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``.
 
 A learned predictor selects its mode as its agent does: stickily along each episode's
-frames with the checkpoint's ``keep_ratio`` (:mod:`dynamoma.predict.selection`; plain
-argmax figures beside it under ``argmax_all``). ``goals`` (:func:`goal_check`): the
+frames with the checkpoint's ``keep_ratio`` (:mod:`dynamoma.predict.selection`); its
+trajectories under other selection rules are rows of their own: ``NAME:argmax`` (plain
+argmax), ``NAME:risk`` and ``NAME:risk-sticky`` (minimum Bayes risk,
+:func:`~dynamoma.predict.selection.risk_selection`). ``goals`` (:func:`goal_check`): the
 learned predictor's ADE against the best model-based one per setting, and its switch rate.
 
 The baselines see the same history as the learned predictors (the grid of the data, NaN
@@ -45,7 +47,8 @@ from dynamoma.kinematics.rotations import grasp_rotation_distance, r6_to_matrix
 from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, ObjectTwistExtrapolation
 from dynamoma.predict.data import SequenceData, load_split
 from dynamoma.predict.interface import as_transforms
-from dynamoma.predict.selection import MAX_SWITCH_RATE, previous_frames, sticky_selection
+from dynamoma.predict.selection import (MAX_SWITCH_RATE, RISK_KEEP_RATIO, previous_frames, risk_selection,
+                                         sticky_selection)
 
 __all__ = ["MISS_THRESHOLD_M", "evaluate_predictions", "run_predictor", "main"]
 
@@ -56,7 +59,9 @@ NAMES = {"truncated": "dynamoma", "vanilla": "vanilla", "regression": "regressor
 def run_predictor(pred, data: SequenceData, batch: int = 256):
     """(trajectories list of K x T x 9, selected (N,), confidences (N, K)) over all frames.
     A learned predictor with a ``keep_ratio`` below 1 selects stickily along each episode's
-    frames (:func:`~dynamoma.predict.selection.sticky_selection`), as its agent does."""
+    frames by its own rule (:func:`~dynamoma.predict.selection.sticky_selection`, or
+    :func:`~dynamoma.predict.selection.risk_selection` for ``selection = "risk"``), as its
+    agent does."""
     trajs, sel, confs = [], [], []
     if hasattr(pred, "predict_batch"):
         for s in range(0, len(data), batch):
@@ -67,7 +72,11 @@ def run_predictor(pred, data: SequenceData, batch: int = 256):
         keep = getattr(pred, "keep_ratio", 1.0)
         if keep < 1.0:
             prev = previous_frames(data.episode, data.step, int(data.meta["config"]["frame_every"]))
-            return trajs, sticky_selection(np.asarray(confs), prev, keep), np.asarray(confs)
+            if getattr(pred, "selection", "confidence") == "risk":
+                sel = risk_selection(np.asarray(trajs)[..., :3], np.asarray(confs), prev, keep)
+            else:
+                sel = sticky_selection(np.asarray(confs), prev, keep)
+            return trajs, sel, np.asarray(confs)
     else:
         for i in range(len(data)):
             o = pred.predict(data.history(i, drop_missing=True))
@@ -192,21 +201,21 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
         learned = hasattr(pr, "predict_batch")
         trajs, sel, confs = run_predictor(pr, d)
         outputs[name] = (trajs, sel)
-        r = {"all": evaluate_predictions(trajs, sel, d, dt)}
-        if learned and trajs and trajs[0].shape[0] > 1:
-            r["keep_ratio"], r["temperature"] = float(pr.keep_ratio), float(pr.temperature)
-            if pr.keep_ratio < 1.0:  # what plain argmax would have given
-                r["argmax_all"] = evaluate_predictions(trajs, np.argmax(confs, axis=1), d, dt)
-        for si, s in enumerate(settings):
-            m = d.setting == si
-            if m.any():
-                r[s] = evaluate_predictions(trajs, sel, d, dt, m)
+        r = _by_setting(trajs, sel, d, dt)
+        multi = learned and trajs and trajs[0].shape[0] > 1
+        if multi:
+            r["keep_ratio"], r["temperature"], r["selection"] = float(pr.keep_ratio), float(pr.temperature), pr.selection
         r.update(measure_latency(pr, d, latency_calls, learned))
         r["parameters"] = pr.num_parameters() if learned else 0
         r["num_modes"] = int(trajs[0].shape[0])
         if learned:
             r["checkpoint"] = str(getattr(pr, "meta", {}).get("checkpoint", ""))
         results["predictors"][name] = r
+        if multi:  # the same trajectories under the other selection rules
+            for rule, alt in _other_selections(trajs, confs, d).items():
+                results["predictors"][f"{name}:{rule}"] = {
+                    **_by_setting(trajs, alt, d, dt), "selection_of": name,
+                    **{k: r[k] for k in ("latency_ms", "latency_cpu_ms", "parameters", "num_modes")}}
     results["goals"] = goal_check(results)
     print(format_table(results, settings))
     if json_path:
@@ -215,6 +224,26 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     if figure:
         plot_examples(d, outputs, figure)
     return 0
+
+
+def _by_setting(trajs, sel, d: SequenceData, dt: float) -> dict:
+    """:func:`evaluate_predictions` over all frames (``"all"``) and per setting."""
+    r = {"all": evaluate_predictions(trajs, sel, d, dt)}
+    for si, s in enumerate(d.settings):
+        m = d.setting == si
+        if m.any():
+            r[s] = evaluate_predictions(trajs, sel, d, dt, m)
+    return r
+
+
+def _other_selections(trajs, confs: np.ndarray, d: SequenceData) -> dict[str, np.ndarray]:
+    """A multi-mode predictor's modes selected by the rules it may not use itself: plain
+    ``argmax``, ``risk`` (minimum Bayes risk) and ``risk-sticky`` (with
+    :data:`~dynamoma.predict.selection.RISK_KEEP_RATIO`)."""
+    prev = previous_frames(d.episode, d.step, int(d.meta["config"]["frame_every"]))
+    pos = np.asarray(trajs)[..., :3]
+    return {"argmax": np.argmax(confs, axis=1), "risk": risk_selection(pos, confs),
+            "risk-sticky": risk_selection(pos, confs, prev, RISK_KEEP_RATIO)}
 
 
 #: Settings where the learned predictor must beat every model-based one by GOAL_GAIN, and
@@ -253,14 +282,14 @@ def goal_check(results: dict, name: str = "dynamoma") -> dict:
 
 def format_table(results: dict, settings: list[str]) -> str:
     names = list(results["predictors"])
-    lines = [f"{'setting':<14s}{'predictor':<11s}{'ADE cm':>8s}{'FDE cm':>8s}{'rADE deg':>9s}{'rFDE deg':>9s}"
+    lines = [f"{'setting':<14s}{'predictor':<21s}{'ADE cm':>8s}{'FDE cm':>8s}{'rADE deg':>9s}{'rFDE deg':>9s}"
              f"{'minADE':>8s}{'miss':>6s}{'cons cm':>8s}{'switch':>7s}{'H/Hmax':>7s}"]
     for s in [*settings, "all"]:
         for n in names:
             m = results["predictors"][n].get(s)
             if m is None:
                 continue
-            lines.append(f"{s:<14s}{n:<11s}{m['ade_cm']:8.2f}{m['fde_cm']:8.2f}{m['rot_ade_deg']:9.2f}{m['rot_fde_deg']:9.2f}"
+            lines.append(f"{s:<14s}{n:<21s}{m['ade_cm']:8.2f}{m['fde_cm']:8.2f}{m['rot_ade_deg']:9.2f}{m['rot_fde_deg']:9.2f}"
                          f"{m['min_ade_cm']:8.2f}{m['miss_rate']:6.2f}{m['consistency_cm']:8.2f}{m['switch_rate']:7.2f}"
                          f"{m['anchor_entropy_norm']:7.2f}")
     lines.append("")
@@ -276,6 +305,8 @@ def format_table(results: dict, settings: list[str]) -> str:
         lines.append("")
     for n in names:
         r = results["predictors"][n]
+        if "selection_of" in r:
+            continue
         lines.append(f"{n:<11s} latency {r['latency_ms']:.2f} ms wall / {r['latency_cpu_ms']:.2f} ms CPU per call, "
                      f"{r['parameters']} parameters, K = {r['num_modes']}")
     return "\n".join(lines)

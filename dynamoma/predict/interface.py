@@ -48,11 +48,13 @@ class History:
 
 @dataclass
 class Prediction:
-    """``trajectories`` K x T x 9, ``confidences`` K (sum 1), ``selected`` index."""
+    """``trajectories`` K x T x 9, ``confidences`` K (sum 1), ``selected`` index; ``risks``
+    (K, m): each mode's Bayes risk, from a predictor that selects by it (else ``None``)."""
 
     trajectories: np.ndarray
     confidences: np.ndarray
     selected: int
+    risks: np.ndarray | None = None
 
     @property
     def best(self) -> np.ndarray:

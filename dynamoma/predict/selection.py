@@ -13,14 +13,20 @@ The confidences are ``sigmoid(logit / T)`` normalised over the modes; the temper
 calibrated: the negative log-likelihood of the mode whose prediction is actually the
 closest to the truth is minimal. ``keep_ratio`` is then chosen on the same frames
 (:func:`fit_keep_ratio`). Both are stored in the checkpoint's ``meta``.
+
+A checkpoint's meta may name another rule, ``selection = "risk"`` (:data:`SELECTIONS`):
+the mode with the smallest expected distance to the modes under the confidences
+(minimum Bayes risk, :func:`mode_risks`), kept while its risk is at most
+``1 / keep_ratio`` times the smallest (:func:`sticky_risk_select`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["KEEP_RATIOS", "MAX_SWITCH_RATE", "TEMPERATURES", "confidences", "fit_keep_ratio", "fit_temperature",
-           "previous_frames", "sticky_select", "sticky_selection"]
+__all__ = ["KEEP_RATIOS", "MAX_SWITCH_RATE", "RISK_KEEP_RATIO", "SELECTIONS", "TEMPERATURES", "confidences",
+           "fit_keep_ratio", "fit_temperature", "mode_risks", "previous_frames", "risk_selection", "sticky_risk_select",
+           "sticky_select", "sticky_selection"]
 
 #: Temperatures tried by :func:`fit_temperature`.
 TEMPERATURES = tuple(float(t) for t in np.round(np.geomspace(0.25, 4.0, 17), 4))
@@ -28,6 +34,14 @@ TEMPERATURES = tuple(float(t) for t in np.round(np.geomspace(0.25, 4.0, 17), 4))
 KEEP_RATIOS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
 #: The switch rate (selected mode changes between consecutive frames) aimed at.
 MAX_SWITCH_RATE = 0.10
+#: The selection rules a learned predictor's checkpoint can name (its meta's ``selection``):
+#: ``"confidence"``, the most confident mode (sticky: :func:`sticky_select`), or ``"risk"``,
+#: the minimum-Bayes-risk mode (sticky: :func:`sticky_risk_select`).
+SELECTIONS = ("confidence", "risk")
+#: keep_ratio of the sticky :func:`risk_selection` in the offline evaluation: the least
+#: sticky of 0.95, 0.9, ..., 0.7 whose switch rate on the camera-mode val split was at
+#: most MAX_SWITCH_RATE (docs/predict.md).
+RISK_KEEP_RATIO = 0.7
 
 
 def confidences(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
@@ -68,6 +82,54 @@ def sticky_selection(confs: np.ndarray, previous: np.ndarray, keep_ratio: float)
             if j >= i:
                 raise ValueError("sticky_selection needs each frame's previous frame earlier in the array")
             sel[i] = sticky_select(confs[i], int(sel[j]), keep_ratio)
+    return sel
+
+
+def mode_risks(positions: np.ndarray, confs: np.ndarray) -> np.ndarray:
+    """Each mode's Bayes risk (..., K): ``r_k = sum_j confs_j * mean_t |p_k(t) - p_j(t)|``,
+    the expected mean position distance (m) to the modes under the confidences
+    (``positions`` (..., K, T, 3) in metres, ``confs`` (..., K))."""
+    p = np.asarray(positions, float)
+    c = np.asarray(confs, float)
+    if p.ndim < 3 or p.shape[-1] != 3 or c.shape != p.shape[:-2]:
+        raise ValueError(f"mode risks need positions (..., K, T, 3) and confs (..., K), got {p.shape}, {c.shape}")
+    d = 0.0
+    for t in range(p.shape[-2]):  # one horizon step at a time: (..., K, K, 3) at most in memory
+        pt = p[..., t, :]
+        d = d + np.sqrt(((pt[..., :, None, :] - pt[..., None, :, :]) ** 2).sum(-1))
+    return (d / p.shape[-2] * c[..., None, :]).sum(-1)
+
+
+def sticky_risk_select(risks: np.ndarray, previous: int | None, keep_ratio: float) -> int:
+    """The mode to follow now by risk (K,): ``previous`` while ``keep_ratio * risks[previous]
+    <= min(risks)``, else the least risky."""
+    best = int(np.argmin(risks))
+    if previous is None or not 0 <= previous < len(risks) or keep_ratio >= 1.0:
+        return best
+    return int(previous) if keep_ratio * risks[previous] <= risks[best] else best
+
+
+def risk_selection(positions: np.ndarray, confs: np.ndarray, previous: np.ndarray | None = None,
+                   keep_ratio: float = 1.0) -> np.ndarray:
+    """Minimum-Bayes-risk modes (N,) of ``positions`` (N, K, T, 3) under ``confs`` (N, K)
+    (:func:`mode_risks`): unlike the most confident mode, the least risky one does not
+    follow a lone confident mode away from a cluster of similar modes that together hold
+    more of the confidence. No ground truth is involved. With ``previous`` (from
+    :func:`previous_frames`) and ``keep_ratio < 1``, sticky along the frames
+    (:func:`sticky_risk_select`)."""
+    if np.ndim(positions) != 4:
+        raise ValueError(f"risk_selection needs positions (N, K, T, 3), got {np.shape(positions)}")
+    risk = np.concatenate([mode_risks(positions[s:s + 1024], confs[s:s + 1024])
+                           for s in range(0, len(positions), 1024)]) if len(positions) else np.zeros((0, 0))
+    sel = risk.argmin(1)
+    if previous is None or keep_ratio >= 1.0:
+        return sel
+    for i in range(len(sel)):
+        j = previous[i]
+        if j >= 0:
+            if j >= i:
+                raise ValueError("risk_selection needs each frame's previous frame earlier in the array")
+            sel[i] = sticky_risk_select(risk[i], int(sel[j]), keep_ratio)
     return sel
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dynamoma.predict.selection import (KEEP_RATIOS, confidences, fit_keep_ratio, fit_temperature, previous_frames,
-                                        sticky_select, sticky_selection)
+                                        risk_selection, sticky_select, sticky_selection)
 
 
 def test_sticky_select_keeps_the_previous_mode_while_it_is_about_as_confident():
@@ -64,3 +64,32 @@ def test_fitted_temperature_and_keep_ratio():
     assert switches[0] > 0.5 and switches[-1] < switches[0]  # independent frames flicker; stickiness helps
     ok = [r["keep_ratio"] for r in rows if r["switch_rate"] <= 0.10]
     assert keep == (ok[0] if ok else KEEP_RATIOS[-1])
+
+
+def test_risk_selection_prefers_the_cluster_to_a_lone_confident_mode():
+    # Modes 0 and 1 nearly agree, mode 2 is 1 m away and the most confident on its own; the
+    # minimum-Bayes-risk mode is one of the pair (the confidence they hold together wins).
+    T = 4
+    pos = np.zeros((1, 3, T, 3))
+    pos[0, 1, :, 0] = 0.01
+    pos[0, 2, :, 0] = 1.0
+    confs = np.array([[0.30, 0.30, 0.40]])
+    assert confs.argmax() == 2
+    assert risk_selection(pos, confs)[0] == 1  # 0.3 * 0.01 + 0.4 * 0.99 < 0.3 * 0.01 + 0.4 * 1.0
+    # With the lone mode more confident than the pair together, it is the choice.
+    assert risk_selection(pos, np.array([[0.2, 0.2, 0.6]]))[0] == 2
+    with pytest.raises(ValueError, match="positions"):
+        risk_selection(pos[..., :2], confs)
+
+
+def test_sticky_risk_selection_keeps_the_previous_mode_within_its_ratio():
+    # Two frames of one episode: at the second, mode 0's risk is 0.05 above mode 1's.
+    pos = np.zeros((2, 2, 1, 3))
+    pos[:, 1, 0, 0] = 1.0
+    confs = np.array([[0.6, 0.4], [0.45, 0.55]])  # risks: frame 0 (0.4, 0.6), frame 1 (0.55, 0.45)
+    prev = np.array([-1, 0])
+    assert list(risk_selection(pos, confs)) == [0, 1]
+    assert list(risk_selection(pos, confs, prev, 0.9)) == [0, 1]  # 0.9 * 0.55 > 0.45: switch
+    assert list(risk_selection(pos, confs, prev, 0.8)) == [0, 0]  # 0.8 * 0.55 <= 0.45: keep
+    with pytest.raises(ValueError, match="earlier"):
+        risk_selection(pos, confs, np.array([1, -1]), 0.8)
