@@ -237,8 +237,8 @@ def _by_setting(trajs, sel, d: SequenceData, dt: float) -> dict:
 
 
 def _other_selections(trajs, confs: np.ndarray, d: SequenceData) -> dict[str, np.ndarray]:
-    """A multi-mode predictor's modes selected by the rules it may not use itself: plain
-    ``argmax``, ``risk`` (minimum Bayes risk) and ``risk-sticky`` (with
+    """A multi-mode predictor's modes selected by each rule of the comparison, whatever its
+    own: plain ``argmax``, ``risk`` (minimum Bayes risk) and ``risk-sticky`` (with
     :data:`~dynamoma.predict.selection.RISK_KEEP_RATIO`)."""
     prev = previous_frames(d.episode, d.step, int(d.meta["config"]["frame_every"]))
     pos = np.asarray(trajs)[..., :3]

@@ -102,11 +102,8 @@ def mode_risks(positions: np.ndarray, confs: np.ndarray) -> np.ndarray:
 
 def sticky_risk_select(risks: np.ndarray, previous: int | None, keep_ratio: float) -> int:
     """The mode to follow now by risk (K,): ``previous`` while ``keep_ratio * risks[previous]
-    <= min(risks)``, else the least risky."""
-    best = int(np.argmin(risks))
-    if previous is None or not 0 <= previous < len(risks) or keep_ratio >= 1.0:
-        return best
-    return int(previous) if keep_ratio * risks[previous] <= risks[best] else best
+    <= min(risks)``, else the least risky (:func:`sticky_select` on the inverse risks)."""
+    return sticky_select(_inverse(risks), previous, keep_ratio)
 
 
 def risk_selection(positions: np.ndarray, confs: np.ndarray, previous: np.ndarray | None = None,
@@ -121,16 +118,15 @@ def risk_selection(positions: np.ndarray, confs: np.ndarray, previous: np.ndarra
         raise ValueError(f"risk_selection needs positions (N, K, T, 3), got {np.shape(positions)}")
     risk = np.concatenate([mode_risks(positions[s:s + 1024], confs[s:s + 1024])
                            for s in range(0, len(positions), 1024)]) if len(positions) else np.zeros((0, 0))
-    sel = risk.argmin(1)
-    if previous is None or keep_ratio >= 1.0:
-        return sel
-    for i in range(len(sel)):
-        j = previous[i]
-        if j >= 0:
-            if j >= i:
-                raise ValueError("risk_selection needs each frame's previous frame earlier in the array")
-            sel[i] = sticky_risk_select(risk[i], int(sel[j]), keep_ratio)
-    return sel
+    if previous is None:
+        return risk.argmin(1)
+    return sticky_selection(_inverse(risk), previous, keep_ratio)
+
+
+def _inverse(risks: np.ndarray) -> np.ndarray:
+    """``1 / risk``: the least risky mode is the largest, and ``keep * r_prev <= r_best``
+    becomes ``1 / r_prev >= keep / r_best``, the confidence rule's form."""
+    return 1.0 / np.maximum(risks, 1e-300)
 
 
 def fit_temperature(logits: np.ndarray, best: np.ndarray) -> float:
