@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
+
 __all__ = ["KEEP_RATIOS", "MAX_SWITCH_RATE", "RISK_KEEP_RATIO", "SELECTIONS", "TEMPERATURES", "confidences",
            "fit_keep_ratio", "fit_temperature", "mode_risks", "previous_frames", "risk_selection", "sticky_risk_select",
            "sticky_select", "sticky_selection"]
@@ -93,6 +95,8 @@ def mode_risks(positions: np.ndarray, confs: np.ndarray) -> np.ndarray:
     c = np.asarray(confs, float)
     if p.ndim < 3 or p.shape[-1] != 3 or c.shape != p.shape[:-2]:
         raise ValueError(f"mode risks need positions (..., K, T, 3) and confs (..., K), got {p.shape}, {c.shape}")
+    if not (all_finite(p) and all_finite(c)):
+        raise ValueError("mode risks: positions or confidences contain NaN or inf")
     d = 0.0
     for t in range(p.shape[-2]):  # one horizon step at a time: (..., K, K, 3) at most in memory
         pt = p[..., t, :]
@@ -116,8 +120,10 @@ def risk_selection(positions: np.ndarray, confs: np.ndarray, previous: np.ndarra
     (:func:`sticky_risk_select`)."""
     if np.ndim(positions) != 4:
         raise ValueError(f"risk_selection needs positions (N, K, T, 3), got {np.shape(positions)}")
+    if not len(positions):
+        return np.zeros(0, int)
     risk = np.concatenate([mode_risks(positions[s:s + 1024], confs[s:s + 1024])
-                           for s in range(0, len(positions), 1024)]) if len(positions) else np.zeros((0, 0))
+                           for s in range(0, len(positions), 1024)])
     if previous is None:
         return risk.argmin(1)
     return sticky_selection(_inverse(risk), previous, keep_ratio)

@@ -63,6 +63,9 @@ def measure_vec_env(env_cfg, policy_cfg, reward_cfg, steps: int = 100, warmup: i
 
 def main(config: str | None = None, num_envs: int | None = None, workers: int | None = None, steps: int = 100,
          warmup: int = 10, seed: int = 0, json_path: str | None = None) -> int:
+    """``dynamoma bench-train-env``: :func:`measure_vec_env` on the stage config ``config``
+    (or the teacher's defaults), with ``num_envs`` / ``workers`` replacing its own; prints
+    the figures and writes them to ``json_path`` if given. Returns the exit code."""
     from dynamoma.policy.config import PolicyConfig
     from dynamoma.sim.scenarios import TRAINING_SIMPLIFICATIONS
     from dynamoma.train.rewards import RewardConfig

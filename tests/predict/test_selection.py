@@ -80,6 +80,9 @@ def test_risk_selection_prefers_the_cluster_to_a_lone_confident_mode():
     assert risk_selection(pos, np.array([[0.2, 0.2, 0.6]]))[0] == 2
     with pytest.raises(ValueError, match="positions"):
         risk_selection(pos[..., :2], confs)
+    with pytest.raises(ValueError, match="NaN"):
+        risk_selection(np.where(pos == 1.0, np.nan, pos), confs)
+    assert risk_selection(pos[:0], confs[:0]).shape == (0,)
 
 
 def test_sticky_risk_selection_keeps_the_previous_mode_within_its_ratio():
