@@ -447,6 +447,53 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _diagnose(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from dynamoma.agents import make_agent
+    from dynamoma.sim.diagnose import diagnose_episode, format_row, summarize
+    from dynamoma.sim.records import check_output, load_records
+    from dynamoma.sim.scenarios import preset
+
+    if args.json:
+        check_output(args.json, exists_ok=True)  # before the replays, not after them
+    make_agent(args.controller)  # an unknown name or a missing checkpoint fails before any replay
+    if (args.records is None) == (args.seeds is None):
+        raise ValueError("give either --seeds A:B (with --setting) or --records FILE")
+    if args.records is not None:
+        if args.setting is not None:
+            raise ValueError("--records replays the recorded trials' settings: do not give --setting with it")
+        outcomes = set(_names(args.outcome, "--outcome"))
+        trials = [(r["setting"], int(r["seed"])) for r in load_records(args.records)
+                  if r["controller"] == args.controller and r["outcome"] in outcomes]
+        if not trials:
+            raise ValueError(f"{args.records}: no trial of {args.controller!r} with outcome in {sorted(outcomes)}")
+    else:
+        a, sep, b = args.seeds.partition(":")
+        if not sep or not a.strip().lstrip("-").isdigit() or not b.strip().lstrip("-").isdigit() or int(a) >= int(b):
+            raise ValueError(f"--seeds: write A:B with integers A < B (seeds A .. B-1), got {args.seeds!r}")
+        settings = _names(args.setting or "frontal,lateral,chasing", "--setting")
+        trials = [(st, s) for st in settings for s in range(int(a), int(b))]
+    scenarios = {st: preset(st) for st, _ in trials}  # an unknown setting fails before any replay
+    envs: dict = {}
+    rows = []
+    for st, seed in tqdm(trials, desc="replays", unit="episode", disable=None):
+        d = diagnose_episode(scenarios[st], args.controller, seed, args.grasp_source, args.cache, envs,
+                             near_distance=args.near)
+        rows.append(d)
+        tqdm.write(format_row(d))
+    summary = summarize(rows)
+    print(f"\n{args.controller}, {len(rows)} episodes ({args.grasp_source}):")
+    for what, n in summary.items():
+        print(f"  {n:>4}  {what}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"controller": args.controller, "grasp_source": args.grasp_source,
+                                               "near_distance": args.near, "summary": summary,
+                                               "episodes": [d.to_dict() for d in rows]}, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _report_command(args: argparse.Namespace, figure: str | None) -> str:
     """The ``dynamoma report`` command line that makes the same report."""
     import shlex
@@ -583,6 +630,26 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--figure", help="memory-curve PNG (default: --out with suffix .png)")
     fig.add_argument("--no-figure", action="store_true")
     s.set_defaults(func=_soak)
+
+    s = sub.add_parser(
+        "diagnose", help="replay episodes and say why each failed (what was seen and touched before the close)",
+        description="Replay DOMM episodes with the benchmark's agent, environment and seeds and print, per "
+        "episode, the steps before the first close in which the object was seen, a fused grasp existed, the tcp "
+        "was near it and the robot touched the object; at the close, how far the fused grasp was from the "
+        "nearest annotated one; and a one-line cause. --records FILE --outcome no_close replays the recorded "
+        "trials that ended so (records made on another processor may not replay identically).",
+    )
+    s.add_argument("--controller", default="oracle")
+    s.add_argument("--setting", help="comma-separated presets for --seeds (default: frontal,lateral,chasing)")
+    s.add_argument("--seeds", help="A:B: episode seeds A .. B-1 of each setting")
+    s.add_argument("--records", help="a benchmark records file (JSONL): replay its trials of --controller")
+    s.add_argument("--outcome", default="no_close,no_grip,dropped,not_lifted,error",
+                   help="with --records: the outcomes to replay (comma-separated)")
+    s.add_argument("--grasp-source", default="camera", choices=["camera", "annotations"])
+    s.add_argument("--near", type=float, default=0.08, help="m: the tcp counts as near a fused grasp within it")
+    s.add_argument("--cache", help="grasp annotation cache folder")
+    s.add_argument("--json", help="also write every episode's diagnosis to this JSON file")
+    s.set_defaults(func=_diagnose)
 
     s = sub.add_parser("bench-env", help="wall time of a control step with and without the camera, by component")
     s.add_argument("--steps", type=int, default=1500, help="timed control steps per grasp source")

@@ -394,6 +394,17 @@ class World:
         """How many of the two fingers touch the object now."""
         return int(np.count_nonzero(self.finger_forces() > 0.0))
 
+    def robot_touches_object(self) -> bool:
+        """Whether any part of the robot (fingers included) touches the object now; the
+        floor does not count, and the hand's shape has no collision geometry."""
+        n = self.data.ncon
+        if n == 0:
+            return False
+        bodies = self.model.geom_bodyid[self.data.contact.geom[:n]]  # (n, 2)
+        on_obj = bodies == self._obj_body
+        other = np.where(on_obj[:, 0], bodies[:, 1], bodies[:, 0])
+        return bool(np.any(on_obj.any(axis=1) & ~on_obj.all(axis=1) & (other != 0)))
+
     def squeeze_forces(self) -> np.ndarray:
         """How hard each finger (left, right) squeezes the object toward the other finger
         now (N): the component of the finger's contact force on the object along the

@@ -1,0 +1,158 @@
+"""Why an episode failed: replay it and count what happened before the first close.
+
+``dynamoma diagnose`` replays DOMM episodes (given seeds, or the trials of a records file
+with a given outcome) with the same agent, environment and seed as ``dynamoma benchmark``
+and reports, per episode, what the metrics alone do not say:
+
+* before the first close: how many control steps the camera saw the object, had a fused
+  grasp (``g_cur``), had the tcp within ``near_distance`` of it, and had the robot
+  touching the object (which the hand holds on its path, so a robot pressing on it is
+  stopped rather than pushing it away);
+* at the first close: the tcp's distance to the grasp the agent went for (its
+  ``last_g_cur`` where it has one, as the shipped agents do, which keep their grasp in the
+  object's frame; else the observed ``g_cur``), and that grasp's distance to the nearest
+  annotated grasp on the object's true pose (a detected grasp far from every annotated
+  one is one that a full view of the object would not give);
+* a one-line ``cause`` from those counts (:func:`cause`).
+
+This module reads ground truth (the object's pose, the annotations) for the report only;
+the agent is driven exactly as in the benchmark (``info`` only for the oracle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Iterable
+
+import numpy as np
+
+from dynamoma.kinematics.rotations import grasp_rotation_distance, pose9_to_matrix
+from dynamoma.sim.scenarios import Scenario
+
+__all__ = ["EpisodeDiagnosis", "diagnose_episode", "cause", "summarize", "format_row", "FAR_GRASP"]
+
+#: (m, deg): a fused grasp farther than this from every annotated grasp counts as "far".
+FAR_GRASP = (0.03, 15.0)
+
+
+@dataclass(frozen=True)
+class EpisodeDiagnosis:
+    """One replayed episode (counts are control steps before the first close, or the whole
+    episode without one; distances in m and degrees, ``None`` where undefined)."""
+
+    setting: str
+    seed: int
+    object: str
+    outcome: str
+    steps_run: int
+    close_step: int | None
+    seen_steps: int
+    grasp_steps: int
+    near_steps: int
+    contact_steps: int
+    first_contact_step: int | None
+    tcp_to_grasp: tuple[float, float] | None
+    grasp_to_annotation: tuple[float, float] | None
+    tcp_to_annotation: tuple[float, float] | None
+    cause: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def cause(outcome: str, close_step: int | None, seen_steps: int, near_steps: int, contact_steps: int,
+          grasp_to_annotation: tuple[float, float] | None) -> str:
+    """A one-line cause from an episode's counts (the rules, in order, are the code)."""
+    if outcome == "held":
+        return "held"
+    if close_step is None:
+        if contact_steps:
+            return "never closed: the robot touched the object before any close"
+        if seen_steps == 0:
+            return "never closed: the object was never seen"
+        if near_steps == 0:
+            return "never closed: seen, but the tcp never came near a fused grasp"
+        return "never closed: near a fused grasp without the close rule firing"
+    if grasp_to_annotation is None:
+        return f"{outcome}: closed without a grasp to go for"
+    far = grasp_to_annotation[0] > FAR_GRASP[0] or grasp_to_annotation[1] > FAR_GRASP[1]
+    return f"{outcome}: closed on a grasp {'far from every' if far else 'near an'} annotated one"
+
+
+def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_source: str = "camera",
+                     cache_dir: str | None = None, env_cache: dict | None = None,
+                     near_distance: float = 0.08) -> EpisodeDiagnosis:
+    """Replay episode ``seed`` of ``scenario`` with a fresh ``controller`` agent (as
+    :func:`dynamoma.sim.runner.play_episode` does) and diagnose it (module docstring).
+    ``near_distance`` (m): the tcp counts as near the fused grasp within it."""
+    from dynamoma.agents import agent_info, make_agent
+    from dynamoma.sim.runner import cached_env
+
+    if not near_distance > 0:
+        raise ValueError(f"near_distance must be > 0 m, got {near_distance!r}")
+    env = cached_env(scenario, grasp_source, cache_dir, env_cache)
+    agent = make_agent(controller)
+    obs, info = env.reset(seed=int(seed))
+    agent.reset()
+    seen = grasps = near = contact = 0
+    first_contact = close_step = None
+    tcp_to_grasp = grasp_to_annotation = None
+    step = 0
+    while True:
+        action = agent.act(obs, agent_info(agent, info))
+        closing = bool(action.get("close", False)) if isinstance(action, dict) else bool(getattr(action, "close", False))
+        if close_step is None and closing:
+            close_step = step + 1
+            g = getattr(agent, "last_g_cur", None)
+            if g is None and bool(obs["g_cur_valid"][0]):
+                g = obs["g_cur"]
+            if g is not None:
+                T_tcp, G = np.asarray(obs["tcp_pose"], float), pose9_to_matrix(g)
+                tcp_to_grasp = _distance(T_tcp, G)
+                m = env.matcher(env.object_name).match(G, env.world.object_pose())
+                grasp_to_annotation = (m.position_error, float(np.degrees(m.rotation_error)))
+        obs, _, terminated, truncated, info = env.step(action)
+        step += 1
+        if close_step is None:
+            seen += bool(obs["object_visible"][0])
+            valid = bool(obs["g_cur_valid"][0])
+            grasps += valid
+            if valid and np.linalg.norm(obs["tcp_pose"][:3, 3] - obs["g_cur"][:3]) <= near_distance:
+                near += 1
+            if env.world.robot_touches_object():
+                contact += 1
+                first_contact = step if first_contact is None else first_contact
+        if terminated or truncated:
+            break
+    r = info["result"]
+    at_close = None if r.pos_error is None else (float(r.pos_error), float(r.rot_error_deg))
+    return EpisodeDiagnosis(
+        setting=scenario.name, seed=int(seed), object=r.object, outcome=r.outcome, steps_run=step,
+        close_step=close_step, seen_steps=seen, grasp_steps=grasps, near_steps=near, contact_steps=contact,
+        first_contact_step=first_contact, tcp_to_grasp=tcp_to_grasp, grasp_to_annotation=grasp_to_annotation,
+        tcp_to_annotation=at_close,
+        cause=cause(r.outcome, close_step, seen, near, contact, grasp_to_annotation),
+    )
+
+
+def _distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """Position (m) and grasp-symmetric rotation (deg) distance of two 4x4 poses."""
+    return float(np.linalg.norm(A[:3, 3] - B[:3, 3])), float(np.degrees(grasp_rotation_distance(A[:3, :3], B[:3, :3])))
+
+
+def summarize(diagnoses: Iterable[EpisodeDiagnosis]) -> dict[str, int]:
+    """How many episodes each cause has, most frequent first."""
+    counts: dict[str, int] = {}
+    for d in diagnoses:
+        counts[d.cause] = counts.get(d.cause, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def format_row(d: EpisodeDiagnosis) -> str:
+    """One printed line per episode."""
+    def pair(x):
+        return "-" if x is None else f"{100 * x[0]:.1f} cm / {x[1]:.0f} deg"
+
+    return (f"{d.setting:<14} {d.seed:>6} {d.object:<26} {d.outcome:<10} close {d.close_step or '-':>4}  "
+            f"seen {d.seen_steps:>3} grasp {d.grasp_steps:>3} near {d.near_steps:>3} touch {d.contact_steps:>3}  "
+            f"tcp-grasp {pair(d.tcp_to_grasp):<16} grasp-annot {pair(d.grasp_to_annotation):<16}  {d.cause}")
