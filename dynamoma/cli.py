@@ -476,20 +476,27 @@ def _diagnose(args: argparse.Namespace) -> int:
         trials = [(st, s) for st in settings for s in range(int(a), int(b))]
     scenarios = {st: preset(st) for st, _ in trials}  # an unknown setting fails before any replay
     envs: dict = {}
-    rows = []
+    rows, errors = [], []
     for st, seed in tqdm(trials, desc="replays", unit="episode", disable=None):
-        d = diagnose_episode(scenarios[st], args.controller, seed, args.grasp_source, args.cache, envs,
-                             near_distance=args.near)
+        try:
+            d = diagnose_episode(scenarios[st], args.controller, seed, args.grasp_source, args.cache, envs,
+                                 near_distance=args.near)
+        except Exception as exc:  # a replay that crashes (as its trial may have) is reported, not fatal
+            errors.append({"setting": st, "seed": seed, "error": repr(exc)})
+            tqdm.write(f"{st:<14} {seed:>6} the replay raised {exc!r}")
+            continue
         rows.append(d)
         tqdm.write(format_row(d))
     summary = summarize(rows)
+    if errors:
+        summary["the replay raised an error"] = len(errors)
     print(f"\n{args.controller}, {len(rows)} episodes ({args.grasp_source}):")
     for what, n in summary.items():
         print(f"  {n:>4}  {what}")
     if args.json:
         Path(args.json).write_text(json.dumps({"controller": args.controller, "grasp_source": args.grasp_source,
                                                "near_distance": args.near, "summary": summary,
-                                               "episodes": [d.to_dict() for d in rows]}, indent=1))
+                                               "episodes": [d.to_dict() for d in rows], "errors": errors}, indent=1))
         print(f"wrote {args.json}")
     return 0
 
@@ -635,8 +642,8 @@ def build_parser() -> argparse.ArgumentParser:
         "diagnose", help="replay episodes and say why each failed (what was seen and touched before the close)",
         description="Replay DOMM episodes with the benchmark's agent, environment and seeds and print, per "
         "episode, the steps before the first close in which the object was seen, a fused grasp existed, the tcp "
-        "was near it and the robot touched the object; at the close, how far the fused grasp was from the "
-        "nearest annotated one; and a one-line cause. --records FILE --outcome no_close replays the recorded "
+        "was near it and the robot touched the object; at the close, how far the grasp the agent went for was "
+        "from the nearest annotated one; and a one-line cause. --records FILE --outcome no_close replays the recorded "
         "trials that ended so (records made on another processor may not replay identically).",
     )
     s.add_argument("--controller", default="oracle")

@@ -93,3 +93,25 @@ def test_the_command_replays_records_and_writes_json(cache, tmp_path, capsys):
 def test_bad_input_fails_before_any_replay(argv, message, capsys):
     assert cli.main(["diagnose", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_replay_that_raises_is_reported_and_the_others_go_on(tmp_path, monkeypatch, capsys):
+    import dynamoma.sim.diagnose as diagnose
+
+    real = diagnose.diagnose_episode
+
+    def flaky(scenario, controller, seed, *args, **kwargs):
+        if seed == 0:
+            raise RuntimeError("boom")
+        return real(scenario, controller, seed, *args, **kwargs)
+
+    monkeypatch.setattr(diagnose, "diagnose_episode", flaky)
+    out = tmp_path / "d.json"
+    sc = STATIC.replace(episode_steps=20)
+    monkeypatch.setattr("dynamoma.sim.scenarios.preset", lambda name: sc)
+    assert cli.main(["diagnose", "--controller", "kf", "--seeds", "0:2", "--setting", "frontal",
+                     "--grasp-source", "annotations", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert [e["seed"] for e in data["errors"]] == [0] and "boom" in data["errors"][0]["error"]
+    assert [d["seed"] for d in data["episodes"]] == [1]
+    assert data["summary"]["the replay raised an error"] == 1

@@ -4,7 +4,8 @@ loop it finds, grasps, lifts and holds a moving object in each of the paper's se
 Seeds 3000..3009 (outside the benchmark's 0..199 and the tuning seeds 1000..1029), the
 presets' own objects, the shipped defaults. About 2 minutes on one core. The goal is 8 of
 10 in every setting; frontal and lateral miss it by one episode (strict xfails: the
-reasons say what fails).
+reasons say what fails). Episodes are reproducible on one machine, not always across
+processors (docs/benchmark/README.md), so another machine may see a different count.
 """
 
 import pytest
@@ -24,12 +25,14 @@ def _gap(measured: str):
     return pytest.mark.xfail(strict=True, reason=f"goal 8 of 10 not reached: {measured}")
 
 
-# Measured with the shipped agents (search widening within 6 s).
-FRONTAL_GAP = _gap("7 of 10 here (8 with the search widening within 16 s); misses are grips that fail "
-                   "(no_grip, dropped) after a close")
-LATERAL_GAP = _gap("7 of 10 here (21 of 30 on the tuning seeds 1000..1029, 7 of the misses never closed): "
-                   "small objects crossing close in front of the robot are seen late or never by the "
-                   "160 x 96 wrist camera")
+# Measured with the shipped agents; `dynamoma diagnose --controller oracle --setting frontal,lateral
+# --seeds 3000:3010` says why each miss failed.
+FRONTAL_GAP = _gap("7 of 10 here; the three misses (mug no_grip, mug and spray bottle dropped) closed on a "
+                   "detected grasp far from every annotated grasp of the object (5.7 cm / 54 deg, "
+                   "2.4 cm / 27 deg, 11.8 cm / 11 deg)")
+LATERAL_GAP = _gap("7 of 10 here; two never closed (a mug and a toy airplane: the gripper pressed on the "
+                   "object, which the hand holds on its path, and never settled on the grasp), one closed on "
+                   "a detected grasp 4.9 cm / 28 deg from every annotated one and dropped the object")
 
 
 @pytest.mark.parametrize("setting", [pytest.param("frontal", marks=FRONTAL_GAP), pytest.param("lateral", marks=LATERAL_GAP),
