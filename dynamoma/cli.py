@@ -457,6 +457,10 @@ def _diagnose(args: argparse.Namespace) -> int:
 
     if args.json:
         check_output(args.json, exists_ok=True)  # before the replays, not after them
+    if args.video is not None:
+        if not args.fps > 0:
+            raise ValueError(f"--fps must be > 0, got {args.fps}")
+        Path(args.video).mkdir(parents=True, exist_ok=True)
     make_agent(args.controller)  # an unknown name or a missing checkpoint fails before any replay
     if (args.records is None) == (args.seeds is None):
         raise ValueError("give either --seeds A:B (with --setting) or --records FILE")
@@ -479,8 +483,9 @@ def _diagnose(args: argparse.Namespace) -> int:
     rows, errors = [], []
     for st, seed in tqdm(trials, desc="replays", unit="episode", disable=None):
         try:
+            video = None if args.video is None else Path(args.video) / f"{args.controller}_{st}_seed{seed}".replace("/", "_")
             d = diagnose_episode(scenarios[st], args.controller, seed, args.grasp_source, args.cache, envs,
-                                 near_distance=args.near)
+                                 near_distance=args.near, video=video, fps=args.fps)
         except Exception as exc:  # a replay that crashes (as its trial may have) is reported, not fatal
             errors.append({"setting": st, "seed": seed, "error": repr(exc)})
             tqdm.write(f"{st:<14} {seed:>6} the replay raised {exc!r}")
@@ -656,6 +661,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--near", type=float, default=0.08, help="m: the tcp counts as near a fused grasp within it")
     s.add_argument("--cache", help="grasp annotation cache folder")
     s.add_argument("--json", help="also write every episode's diagnosis to this JSON file")
+    s.add_argument("--video", help="folder: a video of each replay (CONTROLLER_SETTING_seedN.mp4, or .gif "
+                   "without ffmpeg), the grasp the agent goes for drawn, captioned with what the counts record")
+    s.add_argument("--fps", type=float, default=10.0, help="video frames per second of episode time")
     s.set_defaults(func=_diagnose)
 
     s = sub.add_parser("bench-env", help="wall time of a control step with and without the camera, by component")

@@ -13,7 +13,10 @@ and reports, per episode, what the metrics alone do not say:
   object's frame; else the observed ``g_cur``), and that grasp's distance to the nearest
   annotated grasp on the object's true pose (a detected grasp far from every annotated
   one is one that a full view of the object would not give);
-* a one-line ``cause`` from those counts (:func:`cause`).
+* a one-line ``cause`` from those counts (:func:`cause`);
+* optionally a video (``video``): the third-person view following robot and object, the
+  grasp the agent goes for drawn as a frame, and a caption per frame with the time, the
+  agent's mode and what the counts above record at that step.
 
 This module reads ground truth (the object's pose, the annotations) for the report only;
 the agent is driven exactly as in the benchmark (``info`` only for the oracle).
@@ -22,6 +25,7 @@ the agent is driven exactly as in the benchmark (``info`` only for the oracle).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
@@ -81,19 +85,25 @@ def cause(outcome: str, close_step: int | None, seen_steps: int, near_steps: int
 
 def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_source: str = "camera",
                      cache_dir: str | None = None, env_cache: dict | None = None,
-                     near_distance: float = 0.08) -> EpisodeDiagnosis:
+                     near_distance: float = 0.08, video: str | Path | None = None,
+                     fps: float = 10.0) -> EpisodeDiagnosis:
     """Replay episode ``seed`` of ``scenario`` with a fresh ``controller`` agent (as
     :func:`dynamoma.sim.runner.play_episode` does) and diagnose it (module docstring).
-    ``near_distance`` (m): the tcp counts as near the fused grasp within it."""
+    ``near_distance`` (m): the tcp counts as near the fused grasp within it. ``video``: a
+    file name without suffix (MP4, or GIF without ffmpeg; see
+    :class:`~dynamoma.sim.render.VideoWriter`), ``fps`` frames per second of episode time."""
     from dynamoma.agents import agent_info, make_agent
     from dynamoma.sim.runner import cached_env
 
     if not near_distance > 0:
         raise ValueError(f"near_distance must be > 0 m, got {near_distance!r}")
+    if video is not None and not (isinstance(fps, (int, float)) and fps > 0):
+        raise ValueError(f"fps must be > 0, got {fps!r}")
     env = cached_env(scenario, grasp_source, cache_dir, env_cache)
     agent = make_agent(controller)
     obs, info = env.reset(seed=int(seed))
     agent.reset()
+    film = None if video is None else _Film(env, video, fps)
     seen = grasps = near = contact = 0
     first_contact = close_step = None
     tcp_to_grasp = grasp_to_annotation = None
@@ -122,8 +132,12 @@ def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_sourc
             if env.world.robot_touches_object():
                 contact += 1
                 first_contact = step if first_contact is None else first_contact
+        if film is not None:
+            film.frame(step, agent, obs, close_step)
         if terminated or truncated:
             break
+    if film is not None:
+        film.close()
     r = info["result"]
     at_close = None if r.pos_error is None else (float(r.pos_error), float(r.rot_error_deg))
     return EpisodeDiagnosis(
@@ -133,6 +147,39 @@ def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_sourc
         tcp_to_annotation=at_close,
         cause=cause(r.outcome, close_step, seen, near, contact, grasp_to_annotation),
     )
+
+
+class _Film:
+    """The replay's video: one frame every ``1 / (fps * control_dt)`` control steps."""
+
+    def __init__(self, env, path: str | Path, fps: float) -> None:
+        from dynamoma.sim.render import EpisodeView, VideoWriter
+
+        dt = env.scenario.control_dt
+        self.env, self.stride = env, max(1, int(round(1.0 / (fps * dt))))
+        self.view = EpisodeView(env.world, shadows=False)
+        self.writer = VideoWriter(path, 1.0 / (self.stride * dt))
+
+    def frame(self, step: int, agent, obs: dict, close_step: int | None) -> None:
+        if step % self.stride:
+            return
+        from dynamoma.sim.render import draw_text
+
+        w = self.env.world
+        g = getattr(agent, "last_g_cur", None)
+        if g is None and bool(obs["g_cur_valid"][0]):
+            g = obs["g_cur"]
+        img = self.view.render(g_cur=g)
+        mode = getattr(agent, "last_mode", None) or ("closed" if close_step else "-")
+        seen, touch = bool(obs["object_visible"][0]), w.robot_touches_object()
+        line1 = f"t {w.time:5.2f} s   step {step}   {mode}" + (f"   closed at step {close_step}" if close_step else "")
+        line2 = [("object seen  " if seen else "object not seen  ", (255, 255, 255) if seen else (255, 170, 60)),
+                 ("robot touches it" if touch else "", (255, 90, 90))]
+        self.writer.append(draw_text(img, [line1, line2]))
+
+    def close(self) -> None:
+        self.writer.close()
+        self.view.close()
 
 
 def _distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:

@@ -115,3 +115,16 @@ def test_a_replay_that_raises_is_reported_and_the_others_go_on(tmp_path, monkeyp
     assert [e["seed"] for e in data["errors"]] == [0] and "boom" in data["errors"][0]["error"]
     assert [d["seed"] for d in data["episodes"]] == [1]
     assert data["summary"]["the replay raised an error"] == 1
+
+
+def test_the_replay_can_be_filmed_without_changing_it(cache, tmp_path):
+    sc = STATIC.replace(episode_steps=60)
+    envs: dict = {}
+    plain = diagnose_episode(sc, "kf", 7, grasp_source="annotations", cache_dir=cache, env_cache=envs)
+    filmed = diagnose_episode(sc, "kf", 7, grasp_source="annotations", cache_dir=cache, env_cache=envs,
+                              video=tmp_path / "ep", fps=10.0)
+    assert filmed == plain
+    (video,) = [p for p in tmp_path.iterdir() if p.stem == "ep"]
+    assert video.suffix in (".mp4", ".gif") and video.stat().st_size > 1000
+    with pytest.raises(ValueError, match="fps"):
+        diagnose_episode(sc, "kf", 7, grasp_source="annotations", cache_dir=cache, video=tmp_path / "x", fps=0)
