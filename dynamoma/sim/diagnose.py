@@ -92,7 +92,7 @@ def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_sourc
     ``near_distance`` (m): the tcp counts as near the fused grasp within it. ``video``: a
     file name without suffix (MP4, or GIF without ffmpeg; see
     :class:`~dynamoma.sim.render.VideoWriter`), ``fps`` frames per second of episode time."""
-    from dynamoma.agents import agent_info, make_agent
+    from dynamoma.agents import make_agent
     from dynamoma.sim.runner import cached_env
 
     if not near_distance > 0:
@@ -104,6 +104,17 @@ def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_sourc
     obs, info = env.reset(seed=int(seed))
     agent.reset()
     film = None if video is None else _Film(env, video, fps)
+    try:
+        return _replay(env, agent, obs, info, scenario, seed, near_distance, film)
+    finally:
+        if film is not None:
+            film.close()
+
+
+def _replay(env, agent, obs, info, scenario, seed, near_distance, film) -> EpisodeDiagnosis:
+    """The loop of :func:`diagnose_episode`."""
+    from dynamoma.agents import agent_info
+
     seen = grasps = near = contact = 0
     first_contact = close_step = None
     tcp_to_grasp = grasp_to_annotation = None
@@ -113,9 +124,7 @@ def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_sourc
         closing = bool(action.get("close", False)) if isinstance(action, dict) else bool(getattr(action, "close", False))
         if close_step is None and closing:
             close_step = step + 1
-            g = getattr(agent, "last_g_cur", None)
-            if g is None and bool(obs["g_cur_valid"][0]):
-                g = obs["g_cur"]
+            g = _agent_grasp(agent, obs)
             if g is not None:
                 T_tcp, G = np.asarray(obs["tcp_pose"], float), pose9_to_matrix(g)
                 tcp_to_grasp = _distance(T_tcp, G)
@@ -136,8 +145,6 @@ def diagnose_episode(scenario: Scenario, controller: str, seed: int, grasp_sourc
             film.frame(step, agent, obs, close_step)
         if terminated or truncated:
             break
-    if film is not None:
-        film.close()
     r = info["result"]
     at_close = None if r.pos_error is None else (float(r.pos_error), float(r.rot_error_deg))
     return EpisodeDiagnosis(
@@ -166,10 +173,7 @@ class _Film:
         from dynamoma.sim.render import draw_text
 
         w = self.env.world
-        g = getattr(agent, "last_g_cur", None)
-        if g is None and bool(obs["g_cur_valid"][0]):
-            g = obs["g_cur"]
-        img = self.view.render(g_cur=g)
+        img = self.view.render(g_cur=_agent_grasp(agent, obs))
         mode = getattr(agent, "last_mode", None) or ("closed" if close_step else "-")
         seen, touch = bool(obs["object_visible"][0]), w.robot_touches_object()
         line1 = f"t {w.time:5.2f} s   step {step}   {mode}" + (f"   closed at step {close_step}" if close_step else "")
@@ -180,6 +184,15 @@ class _Film:
     def close(self) -> None:
         self.writer.close()
         self.view.close()
+
+
+def _agent_grasp(agent, obs: dict) -> np.ndarray | None:
+    """The grasp the agent goes for (9-D, world): its ``last_g_cur`` where it has one, else
+    the observed ``g_cur``; ``None`` without either."""
+    g = getattr(agent, "last_g_cur", None)
+    if g is None and bool(obs["g_cur_valid"][0]):
+        g = obs["g_cur"]
+    return g
 
 
 def _distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
