@@ -461,13 +461,20 @@ def _diagnose(args: argparse.Namespace) -> int:
         if not args.fps > 0:
             raise ValueError(f"--fps must be > 0, got {args.fps}")
         Path(args.video).mkdir(parents=True, exist_ok=True)
+    if not args.near > 0:  # NaN too
+        raise ValueError(f"--near must be > 0 m, got {args.near}")
     make_agent(args.controller)  # an unknown name or a missing checkpoint fails before any replay
     if (args.records is None) == (args.seeds is None):
         raise ValueError("give either --seeds A:B (with --setting) or --records FILE")
     if args.records is not None:
         if args.setting is not None:
             raise ValueError("--records replays the recorded trials' settings: do not give --setting with it")
+        from dynamoma.sim.evaluation import OUTCOMES
+
         outcomes = set(_names(args.outcome, "--outcome"))
+        unknown = outcomes - set(OUTCOMES) - {"error"}
+        if unknown:
+            raise ValueError(f"--outcome: unknown {sorted(unknown)}; known: {', '.join(OUTCOMES)}, error")
         trials = [(r["setting"], int(r["seed"])) for r in load_records(args.records)
                   if r["controller"] == args.controller and r["outcome"] in outcomes]
         if not trials:

@@ -30,7 +30,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import grasp_rotation_distance, pose9_to_matrix
+from dynamoma.kinematics.rotations import grasp_distance, pose9_to_matrix
 from dynamoma.sim.scenarios import Scenario
 
 __all__ = ["EpisodeDiagnosis", "diagnose_episode", "cause", "summarize", "format_row", "FAR_GRASP"]
@@ -61,6 +61,7 @@ class EpisodeDiagnosis:
     cause: str
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as a JSON-ready dict (pairs become lists when dumped)."""
         return asdict(self)
 
 
@@ -127,7 +128,8 @@ def _replay(env, agent, obs, info, scenario, seed, near_distance, film) -> Episo
             g = _agent_grasp(agent, obs)
             if g is not None:
                 T_tcp, G = np.asarray(obs["tcp_pose"], float), pose9_to_matrix(g)
-                tcp_to_grasp = _distance(T_tcp, G)
+                dp, dr = grasp_distance(T_tcp, G)
+                tcp_to_grasp = (float(dp), float(np.degrees(dr)))
                 m = env.matcher(env.object_name).match(G, env.world.object_pose())
                 grasp_to_annotation = (m.position_error, float(np.degrees(m.rotation_error)))
         obs, _, terminated, truncated, info = env.step(action)
@@ -193,11 +195,6 @@ def _agent_grasp(agent, obs: dict) -> np.ndarray | None:
     if g is None and bool(obs["g_cur_valid"][0]):
         g = obs["g_cur"]
     return g
-
-
-def _distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
-    """Position (m) and grasp-symmetric rotation (deg) distance of two 4x4 poses."""
-    return float(np.linalg.norm(A[:3, 3] - B[:3, 3])), float(np.degrees(grasp_rotation_distance(A[:3, :3], B[:3, :3])))
 
 
 def summarize(diagnoses: Iterable[EpisodeDiagnosis]) -> dict[str, int]:

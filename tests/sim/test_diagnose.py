@@ -89,6 +89,9 @@ def test_the_command_replays_records_and_writes_json(cache, tmp_path, capsys):
     ([], "either --seeds"),
     (["--seeds", "0:1", "--setting", "nowhere"], "nowhere"),
     (["--seeds", "0:1", "--controller", "no-such-agent"], "no-such-agent"),
+    (["--seeds", "0:1", "--near", "nan"], "--near"),
+    (["--records", "r.jsonl", "--outcome", "no-close"], "no-close"),
+    (["--records", "/nonexistent/r.jsonl"], "r.jsonl"),
 ])
 def test_bad_input_fails_before_any_replay(argv, message, capsys):
     assert cli.main(["diagnose", *argv]) == 2
