@@ -38,7 +38,7 @@ class SetEncoder(nn.Module):
         self.net = nn.Sequential(nn.Linear(row - 1, width), nn.ELU(), nn.Linear(width, width), nn.ELU())
 
     def _rows(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        rows = x.reshape(x.shape[0], -1, self.row)
+        rows = x.reshape(x.shape[0], x.shape[1] // self.row, self.row)  # explicit: a batch may be empty
         return rows[..., :-1], rows[..., -1] > 0.5
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

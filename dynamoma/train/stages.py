@@ -88,6 +88,9 @@ class StageConfig:
             raise ValueError(f"stage must be one of {STAGES}, got {self.stage!r}")
         if self.iterations < 1 or self.steps_per_env < 1 or self.save_every < 1:
             raise ValueError("iterations, steps_per_env and save_every must be >= 1")
+        if self.stage != "student" and self.env.num_envs * self.steps_per_env < self.ppo.num_mini_batches:
+            raise ValueError(f"an iteration's {self.env.num_envs} x {self.steps_per_env} steps cannot fill "
+                             f"{self.ppo.num_mini_batches} PPO mini-batches: raise num_envs or steps_per_env")
         if self.stage != "teacher" and not self.init:
             raise ValueError(f"the {self.stage} stage needs init = the previous stage's run folder")
 

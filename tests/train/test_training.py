@@ -152,6 +152,8 @@ def test_student_and_finetune_follow_the_teacher(tmp_path):
         train_stage(replace(_stage(1), stage="finetune", init=str(teacher)), tmp_path / "bad", progress=False)
     with pytest.raises(ValueError, match="needs init"):
         replace(_stage(1), stage="student")
+    with pytest.raises(ValueError, match="mini-batches"):  # an empty PPO batch would fail inside rsl-rl
+        replace(_stage(1), steps_per_env=1, env=replace(EASY, num_envs=1))
 
 
 def test_stage_curves_plot_one_after_the_other(tmp_path):
