@@ -378,9 +378,9 @@ def _eval_predictor(args: argparse.Namespace) -> int:
     )
 
 
-def _report(args: argparse.Namespace) -> int:
-    from dynamoma.sim.records import check_output
-    from dynamoma.sim.report import build_report, markdown, report_dict
+def _build_report(args: argparse.Namespace, results: list[str], figure: str | None, command: str | None):
+    """The report of ``dynamoma report``'s ``args`` over the record files ``results``."""
+    from dynamoma.sim.report import build_report
 
     def names(text: str | None, flag: str) -> list[str] | None:
         if text is None:
@@ -399,10 +399,28 @@ def _report(args: argparse.Namespace) -> int:
             comparisons.append((a.strip(), b.strip()))
         if args.reference is not None:
             raise ValueError("--pairs and --reference exclude each other")
+    return build_report(
+        results, latest=args.latest, main=names(args.main, "--main"),
+        ablation=names(args.ablation, "--ablation"), settings=names(args.setting, "--setting"),
+        reference=args.reference, comparisons=comparisons, metric=args.pair_metric,
+        split_by_source=args.split_by_source, figure_path=figure, command=command,
+    )
+
+
+def _report(args: argparse.Namespace) -> int:
+    from dynamoma.sim.records import check_output
+    from dynamoma.sim.report import markdown, report_dict, table_markdown
+
+    if args.page is not None:
+        return _report_page(args)
+    if args.check:
+        raise ValueError("--check goes with --page")
+    if not args.results:
+        raise ValueError("give the benchmark records files (RESULTS), or --page FILE")
     inputs = {Path(r).resolve() for r in args.results}
     outputs = {}
     figure = None
-    if not args.no_figure:
+    if not args.no_figure and args.table is None:
         if args.figure:
             figure = args.figure
         elif args.markdown:
@@ -419,14 +437,8 @@ def _report(args: argparse.Namespace) -> int:
         if real in outputs:
             raise ValueError(f"{flag} and {outputs[real]} are both {path}")
         outputs[real] = flag
-    command = _report_command(args, figure)
-    report = build_report(
-        args.results, latest=args.latest, main=names(args.main, "--main"),
-        ablation=names(args.ablation, "--ablation"), settings=names(args.setting, "--setting"),
-        reference=args.reference, comparisons=comparisons, metric=args.pair_metric,
-        split_by_source=args.split_by_source, figure_path=figure, command=command,
-    )
-    page = markdown(report, args.markdown)
+    report = _build_report(args, args.results, figure, _report_command(args, figure))
+    page = table_markdown(report, args.table) if args.table else markdown(report, args.markdown)
     log = sys.stderr if args.markdown is None else sys.stdout
     if args.markdown:
         Path(args.markdown).write_text(page + "\n", encoding="utf-8")
@@ -444,6 +456,70 @@ def _report(args: argparse.Namespace) -> int:
             print(f"dynamoma report: warning ({sec.tables.grasp_source}): {w}", file=sys.stderr)
     for w in report.warnings:
         print(f"dynamoma report: warning: {w}", file=sys.stderr)
+    return 0
+
+
+class _ArgumentError(ValueError):
+    pass
+
+
+class _RaisingParser(argparse.ArgumentParser):
+    """An argument parser that raises instead of printing usage and exiting."""
+
+    def error(self, message: str):
+        raise _ArgumentError(message)
+
+
+def _report_page(args: argparse.Namespace) -> int:
+    """Regenerate (or, with ``--check``, compare) the generated tables of ``--page``
+    (:mod:`dynamoma.sim.report_page`)."""
+    import shlex
+
+    from dynamoma.sim.report import table_markdown
+    from dynamoma.sim.report_page import fill_blocks, find_blocks
+
+    clash = [f for f, v in (("RESULTS", args.results), ("--markdown", args.markdown), ("--json", args.json),
+                            ("--figure", args.figure), ("--table", args.table)) if v]
+    if clash:
+        raise ValueError(f"--page takes its tables' arguments from the page; drop {', '.join(clash)}")
+    page = Path(args.page)
+    try:
+        text = page.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"--page: no such file: {page}") from None
+    blocks = find_blocks(text, str(page))
+    if not blocks:
+        raise ValueError(f"{page}: no generated tables (a table opens with '<!-- dynamoma report ARGS -->' "
+                         "and closes with '<!-- end report -->')")
+    parser = _RaisingParser(prog="dynamoma report")
+    _report_arguments(parser)
+    bodies = []
+    for b in blocks:
+        where = f"{page}:{b.line}"
+        try:
+            sub = parser.parse_args(list(b.args))
+        except _ArgumentError as e:
+            raise ValueError(f"{where}: {e}") from None
+        extra = [f for f, v in (("--page", sub.page), ("--markdown", sub.markdown), ("--json", sub.json),
+                                ("--figure", sub.figure), ("--check", sub.check)) if v]
+        if extra or not sub.table or not sub.results:
+            raise ValueError(f"{where}: a generated table names its record files and --table, and no "
+                             f"{', '.join(extra) or 'output'} (got: {shlex.join(b.args)})")
+        results = [str(page.parent / r) for r in sub.results]
+        try:
+            report = _build_report(sub, results, None, None)
+            bodies.append(table_markdown(report, sub.table) + "\n")
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"{where}: {e}") from None
+    stale = [b.line for b, body in zip(blocks, bodies) if b.body != body]
+    if args.check:
+        for line in stale:
+            print(f"{page}:{line}: the table differs from what its records give (run: dynamoma report --page {page})")
+        print(f"{page}: {len(blocks)} generated tables, {len(stale)} out of date")
+        return 1 if stale else 0
+    if stale:
+        page.write_text(fill_blocks(text, blocks, bodies), encoding="utf-8")
+    print(f"{page}: {len(blocks)} generated tables, {len(stale)} rewritten")
     return 0
 
 
@@ -520,7 +596,7 @@ def _report_command(args: argparse.Namespace, figure: str | None) -> str:
     words = ["dynamoma", "report", *args.results]
     for flag, value in (("--main", args.main), ("--ablation", args.ablation), ("--setting", args.setting),
                         ("--reference", args.reference), ("--pairs", args.pairs), ("--markdown", args.markdown),
-                        ("--json", args.json), ("--figure", figure)):
+                        ("--json", args.json), ("--figure", figure), ("--table", args.table)):
         if value is not None:
             words += [flag, value]
     if args.pair_metric != "hold":
@@ -528,6 +604,38 @@ def _report_command(args: argparse.Namespace, figure: str | None) -> str:
     words += [f for f, on in (("--latest", args.latest), ("--split-by-source", args.split_by_source),
                               ("--no-figure", args.no_figure)) if on]
     return shlex.join(words)
+
+
+def _report_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``dynamoma report`` (also those of a page's generated tables)."""
+    from dynamoma.sim.report_page import TABLES
+
+    p.add_argument("results", nargs="*", metavar="RESULTS", help="benchmark records files (JSONL)")
+    p.add_argument("--main", help="comma-separated controllers of Tab. 1, in this order (default: all in the records)")
+    p.add_argument("--ablation", help="comma-separated rows of Tab. 2 (default: no-sgrasp, no-spred, vanilla and "
+                   "dynamoma-rl, those present, when an ablation variant is; 'none': no Tab. 2)")
+    p.add_argument("--setting", help="comma-separated settings (default: all in the records, frontal, lateral, chasing first)")
+    p.add_argument("--reference", help="compare every other row with this controller (default: the first row)")
+    p.add_argument("--pairs", help="comma-separated A:B pairs to compare instead of --reference")
+    p.add_argument("--pair-metric", default="hold", choices=["hold", "grasp", "gaze", "grasp_strict"],
+                   help="per-episode success flag the pairs compare (default: hold, HoldSR)")
+    p.add_argument("--latest", action="store_true",
+                   help="a trial recorded more than once: keep the later file's record instead of failing")
+    p.add_argument("--split-by-source", action="store_true",
+                   help="records of both grasp sources: one section (tables, pairs, figure) per source")
+    p.add_argument("--markdown", help="write the markdown page here (default: stdout)")
+    p.add_argument("--json", help="also write the report's numbers here")
+    fig = p.add_mutually_exclusive_group()
+    fig.add_argument("--figure", help="bar chart PNG (default: --markdown with suffix .png, else "
+                     "out/report/<first RESULTS stem>_report.png)")
+    fig.add_argument("--no-figure", action="store_true", help="write no figure")
+    p.add_argument("--table", choices=TABLES,
+                   help="print only this table (markdown): summary (the paired metric per setting and pooled, and "
+                   "each row's pooled pair), main, ablation or pairs")
+    p.add_argument("--page", help="regenerate the tables of this markdown page, each between "
+                   "'<!-- dynamoma report ARGS -->' and '<!-- end report -->' (ARGS: this command's arguments, "
+                   "record files relative to the page, --table)")
+    p.add_argument("--check", action="store_true", help="with --page: write nothing; exit 1 if a table is out of date")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -602,25 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
         "95 % Wilson intervals, n per cell, paired comparisons on the same seeds with an exact sign test, a bar "
         "chart PNG, the markdown page (stdout or --markdown) and --json. Records of one grasp source per table.",
     )
-    s.add_argument("results", nargs="+", metavar="RESULTS", help="benchmark records files (JSONL)")
-    s.add_argument("--main", help="comma-separated controllers of Tab. 1, in this order (default: all in the records)")
-    s.add_argument("--ablation", help="comma-separated rows of Tab. 2 (default: no-sgrasp, no-spred, vanilla and "
-                   "dynamoma-rl, those present, when an ablation variant is; 'none': no Tab. 2)")
-    s.add_argument("--setting", help="comma-separated settings (default: all in the records, frontal, lateral, chasing first)")
-    s.add_argument("--reference", help="compare every other row with this controller (default: the first row)")
-    s.add_argument("--pairs", help="comma-separated A:B pairs to compare instead of --reference")
-    s.add_argument("--pair-metric", default="hold", choices=["hold", "grasp", "gaze", "grasp_strict"],
-                   help="per-episode success flag the pairs compare (default: hold, HoldSR)")
-    s.add_argument("--latest", action="store_true",
-                   help="a trial recorded more than once: keep the later file's record instead of failing")
-    s.add_argument("--split-by-source", action="store_true",
-                   help="records of both grasp sources: one section (tables, pairs, figure) per source")
-    s.add_argument("--markdown", help="write the markdown page here (default: stdout)")
-    s.add_argument("--json", help="also write the report's numbers here")
-    fig = s.add_mutually_exclusive_group()
-    fig.add_argument("--figure", help="bar chart PNG (default: --markdown with suffix .png, else "
-                     "out/report/<first RESULTS stem>_report.png)")
-    fig.add_argument("--no-figure", action="store_true", help="write no figure")
+    _report_arguments(s)
     s.set_defaults(func=_report)
 
     s = sub.add_parser(

@@ -31,7 +31,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from dynamoma.sim.records import RECORD_SCHEMA, load_records, to_json, trial_key
-from dynamoma.sim.runner import BENCHMARK_SETTINGS, GRASP_SOURCES, aggregate
+from dynamoma.sim.report_page import TABLES
+from dynamoma.sim.runner import BENCHMARK_SETTINGS, GRASP_SOURCES, aggregate, wilson_interval
 
 __all__ = [
     "ABLATION_VARIANTS",
@@ -43,6 +44,7 @@ __all__ = [
     "Report",
     "Section",
     "SourceFile",
+    "TABLES",
     "Tables",
     "build_report",
     "default_ablation",
@@ -54,6 +56,7 @@ __all__ = [
     "report_dict",
     "sign_test",
     "source_key",
+    "table_markdown",
     "tables",
 ]
 
@@ -63,7 +66,7 @@ PAPER_NAMES = {
     "gamma": "GAMMA",
     "dynamoma-rl-kf": "DynaMOMA_KF",
     "dynamoma-rl-lin": "DynaMOMA_Lin",
-    "dynamoma-rl": "DynaMOMA (Ours)",
+    "dynamoma-rl": "DynaMOMA, ours",
     "no-sgrasp": "w/o S_grasp",
     "no-spred": "w/o S_pred",
     "vanilla": "Vanilla Diffusion",
@@ -637,6 +640,52 @@ def _pairs_md(ps: Sequence[Pair], metric: str) -> list[str]:
         lines.append(f"| `{q.a}` | `{q.b}` | {setting} | {q.episodes}{extra} | {q.both} | {q.only_a} | {q.only_b} | "
                      f"{q.neither} | {rates[0]} | {rates[1]} | {_p(q.p_value)} |")
     return lines
+
+
+def _summary_md(sec: Section, metric: str) -> list[str]:
+    """One row per controller: ``metric``'s rate [95 % Wilson] per setting and pooled,
+    and its pooled pair (only A : only B episodes, sign test) with its reference."""
+    t, name = sec.tables, PAIR_METRICS[metric]
+    pooled = [q for q in sec.pairs if q.setting == "all"]
+    refs = {q.a for q in pooled}
+    pair_head = (f"vs `{next(iter(refs))}` (only it : only this row)" if len(refs) == 1
+                 else "pair (only A : only B)")
+    head = [f"{name} % [95 % Wilson]", *t.settings] + (["pooled"] if len(t.settings) > 1 else []) + [pair_head, "p"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["--:"] * (len(head) - 1)) + "|"]
+    for c in t.controllers:
+        cells = [_row_name(c)] + [_rate_cell(t.results[c].get(s), name) for s in t.settings]
+        if len(t.settings) > 1:
+            cells_s = [t.results[c][s] for s in t.settings if s in t.results[c]]
+            n = sum(a["trials"] for a in cells_s)
+            k = sum(round(a[name] * a["trials"] / 100) for a in cells_s)
+            lo, hi = wilson_interval(k, n) if n else (math.nan, math.nan)
+            cells.append(f"{100 * k / n:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]" if n else "–")
+        q = next((q for q in pooled if q.b == c), None)
+        if q is None:
+            cells += ["", ""]
+        else:
+            who = "" if len(refs) == 1 else f"`{q.a}`: "
+            cells += [f"{who}{q.only_a} : {q.only_b}", _p(q.p_value)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def table_markdown(report: Report, table: str) -> str:
+    """One table of a one-source ``report`` as markdown: ``summary`` (the paired metric's
+    rate per setting and pooled, and each row's pooled pair), ``main`` / ``ablation`` (the
+    Tab. 1 / Tab. 2 layouts) or ``pairs`` (every paired comparison)."""
+    if table not in TABLES:
+        raise ValueError(f"table must be one of {', '.join(TABLES)}, got {table!r}")
+    if len(report.sections) != 1:
+        raise ValueError("one table holds one grasp source; this report has several")
+    sec = report.sections[0]
+    if table == "ablation" and not sec.tables.ablation:
+        raise ValueError("the report has no Tab. 2 rows (no ablation variant, or --ablation none)")
+    lines = {"summary": lambda: _summary_md(sec, report.metric),
+             "main": lambda: _table_md(sec.tables, sec.tables.main),
+             "ablation": lambda: _table_md(sec.tables, sec.tables.ablation),
+             "pairs": lambda: _pairs_md(sec.pairs, report.metric)}[table]()
+    return "\n".join(lines)
 
 
 def _counts_md(t: Tables) -> list[str]:

@@ -348,3 +348,80 @@ def test_committed_v2_annotation_run(tmp_path):
     page = markdown(rep)
     assert "| `reactive` | 30 | 73.3 [55.6, 85.8] | 73.3 [55.6, 85.8] | 353.1 ± 124.4 |" in page
     assert not math.isnan(ps[("dynamoma", "all")].rate_b)
+
+
+# ------------------------------------------------------------------ generated tables of a page
+def test_summary_table_pools_the_settings_and_pairs_with_the_reference(tmp_path, capsys):
+    r = write(tmp_path / "r.jsonl", hand_case())
+    assert cli.main(["report", str(r), "--table", "summary"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "| HoldSR % [95 % Wilson] | frontal | chasing | pooled | vs `A` (only it : only this row) | p |"
+    lo, hi = wilson_interval(8, 14)  # A: 7 of 10 and 1 of 4
+    assert lines[2].startswith(f"| `A` | 70.0 ") and f"| 57.1 [{100 * lo:.1f}, {100 * hi:.1f}] |  |  |" in lines[2]
+    # B against A, pooled: only A holds 5 + 1 episodes, only B 1; sign test 2 x 8 / 128.
+    assert lines[3].endswith("| 21.4 [" + f"{100 * wilson_interval(3, 14)[0]:.1f}, "
+                             f"{100 * wilson_interval(3, 14)[1]:.1f}] | 6 : 1 | 0.125 |")
+    assert cli.main(["report", str(r), "--table", "ablation"]) == 2  # no Tab. 2 rows: a clear error
+    assert "no Tab. 2 rows" in capsys.readouterr().err
+
+
+def _page(tmp_path, body: str) -> Path:
+    write(tmp_path / "r.jsonl", hand_case())
+    page = tmp_path / "page.md"
+    page.write_text(body)
+    return page
+
+
+def test_a_page_is_regenerated_from_its_records_and_checked(tmp_path, capsys):
+    page = _page(tmp_path, "# Results\n\nHand-written.\n\n<!-- dynamoma report r.jsonl --reference A --table summary -->\n"
+                 "| stale |\n<!-- end report -->\n\nMore prose.\n\n"
+                 "<!-- dynamoma report r.jsonl --setting frontal --table pairs -->\n<!-- end report -->\n")
+    assert cli.main(["report", "--page", str(page), "--check"]) == 1
+    out = capsys.readouterr().out
+    assert f"{page}:5:" in out and f"{page}:11:" in out and "2 out of date" in out
+    before = page.read_text()
+    assert page.read_text() == before  # --check writes nothing
+    assert cli.main(["report", "--page", str(page)]) == 0
+    text = page.read_text()
+    assert text.startswith("# Results\n\nHand-written.\n\n") and "More prose." in text and "| stale |" not in text
+    assert "| `A` | `B` | frontal | 10 | 2 | 5 | 1 | 2 |" in text  # the hand case's frontal pair
+    assert "| `A` | `B` | chasing" not in text  # --setting frontal
+    capsys.readouterr()
+    assert cli.main(["report", "--page", str(page), "--check"]) == 0
+    assert "0 out of date" in capsys.readouterr().out
+    page.write_text(text.replace("| 6 : 1 |", "| 6 : 2 |"))  # a hand edit of a generated number
+    assert cli.main(["report", "--page", str(page), "--check"]) == 1
+
+
+@pytest.mark.parametrize("body, message", [
+    ("<!-- dynamoma report r.jsonl --table summary -->\n| x |\n", "not closed"),
+    ("<!-- dynamoma report r.jsonl --table summary -->\n<!-- dynamoma report r.jsonl --table main -->\n"
+     "<!-- end report -->\n", "opens inside"),
+    ("text\n<!-- end report -->\n", "without an opening"),
+    ("<!-- dynamoma report r.jsonl --table summary\n-->\n<!-- end report -->\n", "one line"),
+    ("<!-- dynamoma report r.jsonl --tabel summary -->\n<!-- end report -->\n", "unrecognized arguments"),
+    ("<!-- dynamoma report r.jsonl -->\n<!-- end report -->\n", "--table"),
+    ("<!-- dynamoma report r.jsonl --table summary --markdown x.md -->\n<!-- end report -->\n", "--markdown"),
+    ("<!-- dynamoma report missing.jsonl --table summary -->\n<!-- end report -->\n", "missing.jsonl"),
+    ("<!-- dynamoma report r.jsonl --main C --table summary -->\n<!-- end report -->\n", "C"),
+    ("no tables here\n", "no generated tables"),
+])
+def test_a_malformed_page_is_named_with_its_line(tmp_path, capsys, body, message):
+    page = _page(tmp_path, body)
+    assert cli.main(["report", "--page", str(page)]) == 2
+    err = capsys.readouterr().err
+    assert str(page) in err and message in err, err
+    assert page.read_text() == body  # nothing written
+
+
+def test_page_mode_refuses_other_outputs(tmp_path, capsys):
+    page = _page(tmp_path, "<!-- dynamoma report r.jsonl --table summary -->\n<!-- end report -->\n")
+    assert cli.main(["report", str(tmp_path / "r.jsonl"), "--page", str(page)]) == 2
+    assert cli.main(["report", "--check"]) == 2
+    assert cli.main(["report"]) == 2
+    assert "RESULTS" in capsys.readouterr().err
+
+
+def test_the_committed_benchmark_page_matches_its_records(capsys):
+    assert cli.main(["report", "--page", str(REPO / "docs" / "benchmark" / "README.md"), "--check"]) == 0, \
+        capsys.readouterr().out

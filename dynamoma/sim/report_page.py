@@ -1,0 +1,89 @@
+"""Tables of a markdown page generated from benchmark records (``dynamoma report --page``).
+
+A generated table sits between two HTML comments, which markdown does not show::
+
+    <!-- dynamoma report domm.jsonl --main kf,lin --setting frontal --table summary -->
+    | Method | frontal | ... |
+    <!-- end report -->
+
+The opening comment holds the arguments of the ``dynamoma report`` command that makes
+the table (record files relative to the page's folder, ``--table`` naming which table);
+regenerating the page replaces what lies between the comments with that command's table,
+so the page cannot drift from its records, and ``--check`` says which tables did.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+from dataclasses import dataclass
+
+__all__ = ["BEGIN", "END", "TABLES", "Block", "find_blocks", "fill_blocks"]
+
+#: The tables ``dynamoma report --table`` (and so a page) can hold, see
+#: :func:`dynamoma.sim.report.table_markdown`.
+TABLES = ("summary", "main", "ablation", "pairs")
+
+BEGIN = "<!-- dynamoma report "
+END = "<!-- end report -->"
+_BEGIN = re.compile(r"^<!-- dynamoma report (?P<args>.*?)\s*-->\s*$")
+
+
+@dataclass(frozen=True)
+class Block:
+    """One generated table: ``args`` (the ``dynamoma report`` arguments), the 1-based
+    ``line`` of its opening comment, and the text it holds now (``body``), which spans
+    character offsets ``start`` to ``end`` of the page."""
+
+    args: tuple[str, ...]
+    line: int
+    start: int
+    end: int
+    body: str
+
+
+def find_blocks(text: str, where: str = "page") -> list[Block]:
+    """The generated tables of a page's ``text``; ``ValueError`` (naming ``where`` and the
+    line) for an opening comment that does not parse, a block left open, a nested one or
+    a closing comment without an opening one."""
+    blocks: list[Block] = []
+    open_at: tuple[int, tuple[str, ...], int] | None = None
+    offset = 0
+    for number, line in enumerate(text.splitlines(keepends=True), start=1):
+        stripped = line.strip()
+        if stripped.startswith(BEGIN.strip()):
+            m = _BEGIN.match(stripped)
+            if m is None:
+                raise ValueError(f"{where}:{number}: an opening comment must be one line ending in '-->'")
+            if open_at is not None:
+                raise ValueError(f"{where}:{number}: a generated table opens inside the one of line {open_at[0]}")
+            try:
+                args = tuple(shlex.split(m.group("args")))
+            except ValueError as e:
+                raise ValueError(f"{where}:{number}: cannot split the arguments: {e}") from None
+            if not args:
+                raise ValueError(f"{where}:{number}: the opening comment names no record files")
+            open_at = (number, args, offset + len(line))
+        elif stripped == END:
+            if open_at is None:
+                raise ValueError(f"{where}:{number}: '{END}' without an opening comment")
+            first, args, start = open_at
+            blocks.append(Block(args=args, line=first, start=start, end=offset, body=text[start:offset]))
+            open_at = None
+        offset += len(line)
+    if open_at is not None:
+        raise ValueError(f"{where}:{open_at[0]}: the generated table is not closed by '{END}'")
+    return blocks
+
+
+def fill_blocks(text: str, blocks: list[Block], bodies: list[str]) -> str:
+    """``text`` with each block's body replaced by the matching entry of ``bodies`` (each
+    ending in one newline)."""
+    if len(blocks) != len(bodies):
+        raise ValueError(f"{len(blocks)} blocks but {len(bodies)} bodies")
+    out, last = [], 0
+    for b, body in zip(blocks, bodies):
+        out += [text[last:b.start], body.rstrip("\n") + "\n"]
+        last = b.end
+    out.append(text[last:])
+    return "".join(out)
