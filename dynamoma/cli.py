@@ -476,51 +476,34 @@ def _report_page(args: argparse.Namespace) -> int:
     import shlex
 
     from dynamoma.sim.report import table_markdown
-    from dynamoma.sim.report_page import fill_blocks, find_blocks
+    from dynamoma.sim.report_page import update_page
 
     clash = [f for f, v in (("RESULTS", args.results), ("--markdown", args.markdown), ("--json", args.json),
                             ("--figure", args.figure), ("--table", args.table)) if v]
     if clash:
         raise ValueError(f"--page takes its tables' arguments from the page; drop {', '.join(clash)}")
-    page = Path(args.page)
-    try:
-        text = page.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FileNotFoundError(f"--page: no such file: {page}") from None
-    blocks = find_blocks(text, str(page))
-    if not blocks:
-        raise ValueError(f"{page}: no generated tables (a table opens with '<!-- dynamoma report ARGS -->' "
-                         "and closes with '<!-- end report -->')")
     parser = _RaisingParser(prog="dynamoma report")
     _report_arguments(parser)
-    bodies = []
-    for b in blocks:
-        where = f"{page}:{b.line}"
+
+    def render(words: tuple[str, ...], folder: Path) -> str:
         try:
-            sub = parser.parse_args(list(b.args))
+            sub = parser.parse_args(list(words))
         except _ArgumentError as e:
-            raise ValueError(f"{where}: {e}") from None
+            raise ValueError(str(e)) from None
         extra = [f for f, v in (("--page", sub.page), ("--markdown", sub.markdown), ("--json", sub.json),
                                 ("--figure", sub.figure), ("--check", sub.check)) if v]
         if extra or not sub.table or not sub.results:
-            raise ValueError(f"{where}: a generated table names its record files and --table, and no "
-                             f"{', '.join(extra) or 'output'} (got: {shlex.join(b.args)})")
-        results = [str(page.parent / r) for r in sub.results]
-        try:
-            report = _build_report(sub, results, None, None)
-            bodies.append(table_markdown(report, sub.table) + "\n")
-        except (ValueError, FileNotFoundError) as e:
-            raise ValueError(f"{where}: {e}") from None
-    stale = [b.line for b, body in zip(blocks, bodies) if b.body != body]
-    if args.check:
-        for line in stale:
-            print(f"{page}:{line}: the table differs from what its records give (run: dynamoma report --page {page})")
-        print(f"{page}: {len(blocks)} generated tables, {len(stale)} out of date")
-        return 1 if stale else 0
-    if stale:
-        page.write_text(fill_blocks(text, blocks, bodies), encoding="utf-8")
-    print(f"{page}: {len(blocks)} generated tables, {len(stale)} rewritten")
-    return 0
+            raise ValueError(f"a generated table names its record files and --table, and no "
+                             f"{', '.join(extra) or 'output'} (got: {shlex.join(words)})")
+        report = _build_report(sub, [str(folder / r) for r in sub.results], None, None)
+        return table_markdown(report, sub.table)
+
+    n, stale = update_page(args.page, render, check=args.check)
+    for line in stale if args.check else []:
+        print(f"{args.page}:{line}: the table differs from what its records give "
+              f"(run: dynamoma report --page {args.page})")
+    print(f"{args.page}: {n} generated tables, {len(stale)} {'out of date' if args.check else 'rewritten'}")
+    return 1 if args.check and stale else 0
 
 
 def _diagnose(args: argparse.Namespace) -> int:

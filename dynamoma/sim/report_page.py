@@ -3,7 +3,8 @@
 A generated table sits between two HTML comments, which markdown does not show::
 
     <!-- dynamoma report domm.jsonl --main kf,lin --setting frontal --table summary -->
-    | Method | frontal | ... |
+    | HoldSR % [95 % Wilson] | frontal | vs `kf` (only it : only this row) | p |
+    ...
     <!-- end report -->
 
 The opening comment holds the arguments of the ``dynamoma report`` command that makes
@@ -14,11 +15,14 @@ so the page cannot drift from its records, and ``--check`` says which tables did
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
 
-__all__ = ["BEGIN", "END", "TABLES", "Block", "find_blocks", "fill_blocks"]
+__all__ = ["BEGIN", "END", "TABLES", "Block", "find_blocks", "fill_blocks", "update_page"]
 
 #: The tables ``dynamoma report --table`` (and so a page) can hold, see
 #: :func:`dynamoma.sim.report.table_markdown`.
@@ -87,3 +91,34 @@ def fill_blocks(text: str, blocks: list[Block], bodies: list[str]) -> str:
         last = b.end
     out.append(text[last:])
     return "".join(out)
+
+
+def update_page(path: str | os.PathLike, render: Callable[[tuple[str, ...], Path], str],
+                check: bool = False) -> tuple[int, list[int]]:
+    """Regenerate the tables of page ``path``: ``render(args, folder)`` gives the table
+    (markdown) of a block's arguments, record files relative to ``folder`` (the page's).
+    Returns (number of tables, opening lines of those that changed). With ``check`` the
+    page is not written. Every table is rendered before anything is written (written
+    beside and renamed), so a bad block leaves the page as it was; its error names the
+    page and line."""
+    page = Path(path)
+    try:
+        text = page.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"--page: no such file: {page}") from None
+    blocks = find_blocks(text, str(page))
+    if not blocks:
+        raise ValueError(f"{page}: no generated tables (a table opens with '{BEGIN}ARGS -->' and closes "
+                         f"with '{END}')")
+    bodies = []
+    for b in blocks:
+        try:
+            bodies.append(render(b.args, page.parent).rstrip("\n") + "\n")
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"{page}:{b.line}: {e}") from None
+    stale = [b.line for b, body in zip(blocks, bodies) if b.body != body]
+    if stale and not check:
+        tmp = page.with_name(page.name + ".tmp")
+        tmp.write_text(fill_blocks(text, blocks, bodies), encoding="utf-8")
+        os.replace(tmp, page)
+    return len(blocks), stale

@@ -1,5 +1,6 @@
 """The privileged oracle is a real ceiling: with the wrist camera and the detector in the
-loop it finds, grasps, lifts and holds a moving object in each of the paper's settings.
+loop it finds, grasps, lifts and holds a moving object in each of the paper's settings;
+with the annotated grasps (no detector) it does so too.
 
 Seeds 3000..3009 (outside the benchmark's 0..199 and the tuning seeds 1000..1029), the
 presets' own objects, the shipped defaults. About 2 minutes on one core. The goal is 8 of
@@ -45,3 +46,14 @@ def test_the_oracle_holds_a_moving_object_seen_by_the_camera(setting, cache):
         outcomes.append((seed, r["object"], r["outcome"]))
     held = sum(o[2] == "held" for o in outcomes)
     assert held >= 8, outcomes
+
+
+@pytest.mark.parametrize("setting", ["frontal", "lateral", "chasing"])
+def test_with_annotated_grasps_the_oracle_holds_8_of_10(setting, cache):
+    """The same seeds with the annotation proposals instead of the detector (the fast
+    mode, about 1 s an episode): 9 of 10 in each setting when written. The approach,
+    close, lift and hold work; what the camera-mode misses above lack is perception."""
+    envs: dict = {}
+    outcomes = [play_episode(preset(setting), "oracle", seed, grasp_source="annotations", cache_dir=cache,
+                             env_cache=envs)["outcome"] for seed in SEEDS]
+    assert outcomes.count("held") >= 8, outcomes
