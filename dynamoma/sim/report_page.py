@@ -7,7 +7,8 @@ A generated table sits between two HTML comments, which markdown does not show::
     ...
     <!-- end report -->
 
-The opening comment holds the arguments of the ``dynamoma report`` command that makes
+Each comment is a line of its own, starting at the line's first column (an indented one,
+e.g. in a code example, is left alone). The opening comment holds the arguments of the ``dynamoma report`` command that makes
 the table (record files relative to the page's folder, ``--table`` naming which table);
 regenerating the page replaces what lies between the comments with that command's table,
 so the page cannot drift from its records, and ``--check`` says which tables did.
@@ -54,7 +55,7 @@ def find_blocks(text: str, where: str = "page") -> list[Block]:
     open_at: tuple[int, tuple[str, ...], int] | None = None
     offset = 0
     for number, line in enumerate(text.splitlines(keepends=True), start=1):
-        stripped = line.strip()
+        stripped = line.rstrip()  # a marker starts its line: an indented one (a code example) is text
         if stripped.startswith(BEGIN.strip()):
             m = _BEGIN.match(stripped)
             if m is None:

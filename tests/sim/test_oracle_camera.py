@@ -51,8 +51,9 @@ def test_the_oracle_holds_a_moving_object_seen_by_the_camera(setting, cache):
 @pytest.mark.parametrize("setting", ["frontal", "lateral", "chasing"])
 def test_with_annotated_grasps_the_oracle_holds_8_of_10(setting, cache):
     """The same seeds with the annotation proposals instead of the detector (the fast
-    mode, about 1 s an episode): 9 of 10 in each setting when written. The approach,
-    close, lift and hold work; what the camera-mode misses above lack is perception."""
+    mode, about 1 s an episode): 9 of 10 in each setting when written, so approach,
+    close, lift and hold work end to end. Over 200 seeds this mode's ceiling is still
+    about 80 %, bounded by the contact and the grip (docs/benchmark/README.md)."""
     envs: dict = {}
     outcomes = [play_episode(preset(setting), "oracle", seed, grasp_source="annotations", cache_dir=cache,
                              env_cache=envs)["outcome"] for seed in SEEDS]

@@ -373,17 +373,19 @@ def _page(tmp_path, body: str) -> Path:
 
 
 def test_a_page_is_regenerated_from_its_records_and_checked(tmp_path, capsys):
-    page = _page(tmp_path, "# Results\n\nHand-written.\n\n<!-- dynamoma report r.jsonl --reference A --table summary -->\n"
+    page = _page(tmp_path, "# Results\n\nHand-written.\n\n    <!-- dynamoma report r.jsonl --table main -->\n\n"
+                 "<!-- dynamoma report r.jsonl --reference A --table summary -->\n"
                  "| stale |\n<!-- end report -->\n\nMore prose.\n\n"
                  "<!-- dynamoma report r.jsonl --setting frontal --table pairs -->\n<!-- end report -->\n")
     assert cli.main(["report", "--page", str(page), "--check"]) == 1
     out = capsys.readouterr().out
-    assert f"{page}:5:" in out and f"{page}:11:" in out and "2 out of date" in out
+    assert f"{page}:7:" in out and f"{page}:13:" in out and "2 out of date" in out  # not the indented one
     before = page.read_text()
     assert page.read_text() == before  # --check writes nothing
     assert cli.main(["report", "--page", str(page)]) == 0
     text = page.read_text()
-    assert text.startswith("# Results\n\nHand-written.\n\n") and "More prose." in text and "| stale |" not in text
+    assert text.startswith("# Results\n\nHand-written.\n\n    <!-- dynamoma report r.jsonl --table main -->\n\n")
+    assert "More prose." in text and "| stale |" not in text
     assert "| `A` | `B` | frontal | 10 | 2 | 5 | 1 | 2 |" in text  # the hand case's frontal pair
     assert "| `A` | `B` | chasing" not in text  # --setting frontal
     capsys.readouterr()
