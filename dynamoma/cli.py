@@ -420,9 +420,11 @@ def _report(args: argparse.Namespace) -> int:
     inputs = {Path(r).resolve() for r in args.results}
     outputs = {}
     figure = None
-    if not args.no_figure and args.table is None:
+    if not args.no_figure:  # with --table, only a figure asked for by --figure
         if args.figure:
             figure = args.figure
+        elif args.table is not None:
+            pass
         elif args.markdown:
             figure = str(Path(args.markdown).with_suffix(".png"))
         else:

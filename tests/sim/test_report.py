@@ -361,6 +361,9 @@ def test_summary_table_pools_the_settings_and_pairs_with_the_reference(tmp_path,
     # B against A, pooled: only A holds 5 + 1 episodes, only B 1; sign test 2 x 8 / 128.
     assert lines[3].endswith("| 21.4 [" + f"{100 * wilson_interval(3, 14)[0]:.1f}, "
                              f"{100 * wilson_interval(3, 14)[1]:.1f}] | 6 : 1 | 0.125 |")
+    assert not list(tmp_path.glob("*.png"))  # no figure unasked
+    assert cli.main(["report", str(r), "--table", "main", "--figure", str(tmp_path / "f.png")]) == 0
+    assert (tmp_path / "f.png").is_file()
     assert cli.main(["report", str(r), "--table", "ablation"]) == 2  # no Tab. 2 rows: a clear error
     assert "no Tab. 2 rows" in capsys.readouterr().err
 
