@@ -351,7 +351,8 @@ def test_committed_v2_annotation_run(tmp_path):
 
 
 # ------------------------------------------------------------------ generated tables of a page
-def test_summary_table_pools_the_settings_and_pairs_with_the_reference(tmp_path, capsys):
+def test_summary_table_pools_the_settings_and_pairs_with_the_reference(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where a default figure (out/report/...) would land
     r = write(tmp_path / "r.jsonl", hand_case())
     assert cli.main(["report", str(r), "--table", "summary"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -361,7 +362,7 @@ def test_summary_table_pools_the_settings_and_pairs_with_the_reference(tmp_path,
     # B against A, pooled: only A holds 5 + 1 episodes, only B 1; sign test 2 x 8 / 128.
     assert lines[3].endswith("| 21.4 [" + f"{100 * wilson_interval(3, 14)[0]:.1f}, "
                              f"{100 * wilson_interval(3, 14)[1]:.1f}] | 6 : 1 | 0.125 |")
-    assert not list(tmp_path.glob("*.png"))  # no figure unasked
+    assert not list(tmp_path.rglob("*.png"))  # no figure unasked
     assert cli.main(["report", str(r), "--table", "main", "--figure", str(tmp_path / "f.png")]) == 0
     assert (tmp_path / "f.png").is_file()
     assert cli.main(["report", str(r), "--table", "ablation"]) == 2  # no Tab. 2 rows: a clear error
