@@ -461,15 +461,11 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
-class _ArgumentError(ValueError):
-    pass
-
-
 class _RaisingParser(argparse.ArgumentParser):
-    """An argument parser that raises instead of printing usage and exiting."""
+    """An argument parser that raises ``ValueError`` instead of printing usage and exiting."""
 
     def error(self, message: str):
-        raise _ArgumentError(message)
+        raise ValueError(message)
 
 
 def _report_page(args: argparse.Namespace) -> int:
@@ -488,10 +484,7 @@ def _report_page(args: argparse.Namespace) -> int:
     _report_arguments(parser)
 
     def render(words: tuple[str, ...], folder: Path) -> str:
-        try:
-            sub = parser.parse_args(list(words))
-        except _ArgumentError as e:
-            raise ValueError(str(e)) from None
+        sub = parser.parse_args(list(words))  # a bad argument: ValueError, named with its line
         extra = [f for f, v in (("--page", sub.page), ("--markdown", sub.markdown), ("--json", sub.json),
                                 ("--figure", sub.figure), ("--check", sub.check)) if v]
         if extra or not sub.table or not sub.results:
