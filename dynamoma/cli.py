@@ -375,6 +375,7 @@ def _eval_predictor(args: argparse.Namespace) -> int:
     return eval_main(
         data=args.data, checkpoints=args.checkpoint, json_path=args.json, figure=args.figure,
         max_frames=args.max_frames, latency_calls=args.latency_calls,
+        backends=tuple(b.strip() for b in args.backends.split(",") if b.strip()),
     )
 
 
@@ -831,6 +832,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--figure", help="write a figure of predicted vs true trajectories here (PNG)")
     s.add_argument("--max-frames", type=int, default=0, help="evaluate at most this many frames (0: all)")
     s.add_argument("--latency-calls", type=int, default=200)
+    s.add_argument("--backends", default="onnxruntime",
+                   help="comma-separated runtimes of the learned predictors (onnxruntime, torchscript, eager): "
+                        "the first runs the evaluation, each is timed (default: onnxruntime)")
     s.set_defaults(func=_eval_predictor)
     return p
 

@@ -31,9 +31,10 @@ import numpy as np
 import torch
 
 from dynamoma.predict.checkpoint import check_feature_config, load_checkpoint, training_data_config
-from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore, Sampler
+from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
+from dynamoma.predict.runtime import BACKENDS, compile_sampler
 from dynamoma.predict.selection import SELECTIONS, confidences, mode_risks, sticky_risk_select, sticky_select
 
 __all__ = [
@@ -56,17 +57,21 @@ class LearnedPredictor:
     the feature configuration the network was trained with. ``temperature`` (of the
     confidences), ``selection`` (``"confidence"`` or ``"risk"``) and ``keep_ratio`` (of the
     sticky selection a caller that predicts at every step applies, :meth:`reselect`) come
-    from the checkpoint's meta."""
+    from the checkpoint's meta. ``backend``: the runtime of the batch-1 pass
+    (:mod:`dynamoma.predict.runtime`: ``"onnxruntime"``, ``"torchscript"`` or ``"eager"``);
+    ``num_threads``: the threads it may use (``None``: the runtime's default)."""
 
     method: str = ""
 
     def __init__(self, core: PredictorCore, features: FeatureConfig, seed: int = 0, meta: dict | None = None,
-                 num_threads: int | None = 1, jit: bool = True) -> None:
+                 num_threads: int | None = 1, backend: str = "onnxruntime") -> None:
         if self.method and core.method != self.method:
             raise ValueError(f"{type(self).__name__} needs a {self.method!r} checkpoint, got {core.method!r}")
         check_feature_config(features, training_data_config(meta), f"{type(self).__name__} (against its training data)")
         self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
-        self.num_threads, self.jit = num_threads, jit
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown predictor backend {backend!r}; known: {', '.join(BACKENDS)}")
+        self.num_threads, self.backend = num_threads, backend
         # Fitted on the validation split after training (dynamoma.predict.selection); 1 and
         # 1 (raw confidences, argmax) for checkpoints made before.
         self.temperature = float(self.meta.get("temperature", 1.0))
@@ -74,7 +79,7 @@ class LearnedPredictor:
         self.selection = str(self.meta.get("selection", "confidence"))
         if self.selection not in SELECTIONS:
             raise ValueError(f"checkpoint meta: selection must be one of {SELECTIONS}, got {self.selection!r}")
-        self._traced = None  # the batch-1 sampling pass, traced (see _sampler)
+        self._compiled = None  # the batch-1 sampling pass on self.backend (see _sampler)
         core.model.eval()
 
     @property
@@ -112,7 +117,7 @@ class LearnedPredictor:
                 noise = self.core.initial_noise(len(feats), gen)
                 if noise is None:  # regression: no noise (the traced graph takes a placeholder)
                     noise = torch.zeros(0)
-                sampler = self._sampler(ctx, noise) if len(feats) == 1 and self.jit else None
+                sampler = self._sampler(ctx, noise) if len(feats) == 1 else None
                 if sampler is None:
                     traj, logits = self.core.sample(ctx, noise=noise)
                 else:
@@ -147,22 +152,14 @@ class LearnedPredictor:
         return sticky_select(prediction.confidences, previous, self.keep_ratio)
 
     def _sampler(self, ctx, noise):
-        """The batch-1 sampling pass as one frozen TorchScript graph (:class:`Sampler`),
-        built on the first batch-1 call; ``None`` if that fails (the eager modules are
-        used then). One graph instead of an encoder and a denoiser call per DDIM step
-        with Python between them: 2.9 -> 2.3 ms a call, measured back to back."""
-        if self._traced is None:
-            import warnings
-
+        """The batch-1 sampling pass as one graph on :attr:`backend`
+        (:func:`~dynamoma.predict.runtime.compile_sampler`), built on the first batch-1
+        call; ``None`` (the eager modules) for ``"eager"`` or when it cannot be built."""
+        if self._compiled is None:
             args = tuple(ctx[k] for k in CONTEXT_KEYS) + (noise,)
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    traced = torch.jit.trace(Sampler(self.core), args, check_trace=False)
-                    self._traced = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
-            except Exception:  # pragma: no cover - tracing is an optimisation only
-                self._traced = False
-        return None if self._traced is False else self._traced
+            compiled = compile_sampler(self.core, args, self.backend, self.num_threads)
+            self._compiled = False if compiled is None else compiled
+        return None if self._compiled is False else self._compiled
 
 
 class DiffusionPredictor(LearnedPredictor):

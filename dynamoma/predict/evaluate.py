@@ -19,7 +19,9 @@ and over all frames:
   mode's histogram;
 * ``latency_ms`` (median wall time of one batch-1 ``predict`` call, features included, on
   histories of 4x4 poses as an agent passes them) and
-  ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``.
+  ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``. A
+  learned predictor runs on the first of ``backends`` (:mod:`dynamoma.predict.runtime`);
+  ``latency_by_backend`` holds the latency on each of them, measured in turn in the same run.
 
 A learned predictor selects its mode as its agent does: stickily along each episode's
 frames with the checkpoint's ``keep_ratio`` (:mod:`dynamoma.predict.selection`); its
@@ -168,10 +170,15 @@ def _default_checkpoints() -> list[Path]:
 
 
 def main(data: str, checkpoints: list[str] | None = None, json_path: str | None = None, figure: str | None = None,
-         max_frames: int = 0, latency_calls: int = 200) -> int:
+         max_frames: int = 0, latency_calls: int = 200, backends: tuple[str, ...] = ("onnxruntime",)) -> int:
     from dynamoma.predict.checkpoint import check_feature_config
     from dynamoma.predict.diffusion import load_predictor
+    from dynamoma.predict.runtime import BACKENDS
 
+    backends = tuple(backends)
+    unknown = [b for b in backends if b not in BACKENDS]
+    if not backends or unknown:
+        raise ValueError(f"backends: give one or more of {', '.join(BACKENDS)} (got {', '.join(backends) or 'none'})")
     d = load_split(data)
     if max_frames and len(d) > max_frames:
         d = d.subset(np.sort(np.random.default_rng(0).choice(len(d), max_frames, replace=False)))
@@ -183,7 +190,7 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     preds = {"lin": LinearExtrapolation(horizon=T, dt=dt, window=20),
              "kf": KalmanFilterPredictor(horizon=T, dt=dt, accel_noise=0.25)}
     paths = [Path(p) for p in checkpoints] if checkpoints else _default_checkpoints()
-    learned = [load_predictor(p) for p in paths]
+    learned = [load_predictor(p, backend=backends[0]) for p in paths]
     windows = [lp.features.prior_window for lp in learned if lp.features.prior == "object_cv"]
     preds["twist"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=windows[0] if windows else 0.4)
     for p, lp in zip(paths, learned):
@@ -206,6 +213,12 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
         if multi:
             r["keep_ratio"], r["temperature"], r["selection"] = float(pr.keep_ratio), float(pr.temperature), pr.selection
         r.update(measure_latency(pr, d, latency_calls, learned))
+        if learned:
+            r["backend"] = pr.backend
+            r["latency_by_backend"] = {pr.backend: {k: r[k] for k in ("latency_ms", "latency_cpu_ms")}}
+            for b in backends[1:]:
+                other = type(pr)(pr.core, pr.features, seed=pr.seed, meta=pr.meta, num_threads=pr.num_threads, backend=b)
+                r["latency_by_backend"][b] = measure_latency(other, d, latency_calls, learned)
         r["parameters"] = pr.num_parameters() if learned else 0
         r["num_modes"] = int(trajs[0].shape[0])
         if learned:
@@ -307,8 +320,10 @@ def format_table(results: dict, settings: list[str]) -> str:
         r = results["predictors"][n]
         if "selection_of" in r:
             continue
-        lines.append(f"{n:<11s} latency {r['latency_ms']:.2f} ms wall / {r['latency_cpu_ms']:.2f} ms CPU per call, "
-                     f"{r['parameters']} parameters, K = {r['num_modes']}")
+        by = r.get("latency_by_backend", {})
+        for b, lat in by.items() or [("", r)]:
+            lines.append(f"{n:<11s} latency {lat['latency_ms']:.2f} ms wall / {lat['latency_cpu_ms']:.2f} ms CPU per call"
+                         f"{f' ({b})' if b else ''}, {r['parameters']} parameters, K = {r['num_modes']}")
     return "\n".join(lines)
 
 

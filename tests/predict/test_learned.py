@@ -220,15 +220,36 @@ def test_predictions_are_finite_rotations_and_seeded(predictors, method):
         assert not np.allclose(other.trajectories, p.trajectories)
 
 
+@pytest.mark.parametrize("backend", ["onnxruntime", "torchscript"])
 @pytest.mark.parametrize("method", ["truncated", "regression"])
-def test_traced_single_call_matches_the_eager_batch(predictors, method):
+def test_compiled_single_call_matches_the_eager_modules(predictors, method, backend):
     pred, samples = predictors[method]
-    eager = type(pred)(pred.core, pred.features, seed=0, jit=False)
+    compiled = type(pred)(pred.core, pred.features, seed=0, backend=backend)
+    eager = type(pred)(pred.core, pred.features, seed=0, backend="eager")
     for h, _ in samples[:3]:
-        a, b = pred.predict(h), eager.predict(h)  # one frozen TorchScript sampling pass vs eager modules
-        assert isinstance(pred._traced, torch.jit.ScriptModule)
+        a, b = compiled.predict(h), eager.predict(h)  # one compiled sampling pass vs the eager modules
+        assert compiled._compiled is not False  # the graph was built (no silent fallback)
         np.testing.assert_allclose(a.trajectories, b.trajectories, atol=1e-5)
+        np.testing.assert_allclose(a.confidences, b.confidences, atol=1e-5)
         assert a.selected == b.selected
+        np.testing.assert_array_equal(compiled.predict(h).trajectories, a.trajectories)  # deterministic
+
+
+def test_an_unknown_backend_is_refused_and_a_failed_graph_falls_back(predictors, monkeypatch):
+    pred, samples = predictors["truncated"]
+    with pytest.raises(ValueError, match="unknown predictor backend 'tensorrt'"):
+        type(pred)(pred.core, pred.features, backend="tensorrt")
+    from dynamoma.predict import runtime
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("exporter unavailable")
+
+    monkeypatch.setattr(runtime, "_onnx_session", broken)
+    fallback = type(pred)(pred.core, pred.features, seed=0)
+    with pytest.warns(RuntimeWarning, match="cannot build the onnxruntime graph.*exporter unavailable"):
+        p = fallback.predict(samples[0][0])
+    eager = type(pred)(pred.core, pred.features, seed=0, backend="eager").predict(samples[0][0])
+    np.testing.assert_array_equal(p.trajectories, eager.trajectories)
 
 
 def test_short_and_bad_histories(predictors):
