@@ -19,3 +19,11 @@ def test_info_text_and_bad_robot_file(capsys, tmp_path):
     assert "differential drive" in capsys.readouterr().out
     assert main(["info", "--robot", str(tmp_path / "nope.toml")]) == 2
     assert "nope.toml" in capsys.readouterr().err
+
+
+def test_eval_predictor_refuses_an_unknown_backend_before_loading_data(capsys, tmp_path):
+    missing = str(tmp_path / "absent.npz")
+    assert main(["eval-predictor", "--data", missing, "--backends", "onnxruntime,tensorrt"]) == 2
+    assert "unknown predictor backend 'tensorrt'" in capsys.readouterr().err
+    assert main(["eval-predictor", "--data", missing, "--backends", ","]) == 2
+    assert "no backend given" in capsys.readouterr().err

@@ -34,7 +34,7 @@ from dynamoma.predict.checkpoint import check_feature_config, load_checkpoint, t
 from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
-from dynamoma.predict.runtime import BACKENDS, compile_sampler
+from dynamoma.predict.runtime import check_backend, compile_sampler
 from dynamoma.predict.selection import SELECTIONS, confidences, mode_risks, sticky_risk_select, sticky_select
 
 __all__ = [
@@ -69,9 +69,7 @@ class LearnedPredictor:
             raise ValueError(f"{type(self).__name__} needs a {self.method!r} checkpoint, got {core.method!r}")
         check_feature_config(features, training_data_config(meta), f"{type(self).__name__} (against its training data)")
         self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown predictor backend {backend!r}; known: {', '.join(BACKENDS)}")
-        self.num_threads, self.backend = num_threads, backend
+        self.num_threads, self.backend = num_threads, check_backend(backend)
         # Fitted on the validation split after training (dynamoma.predict.selection); 1 and
         # 1 (raw confidences, argmax) for checkpoints made before.
         self.temperature = float(self.meta.get("temperature", 1.0))

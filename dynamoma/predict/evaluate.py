@@ -173,12 +173,11 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
          max_frames: int = 0, latency_calls: int = 200, backends: tuple[str, ...] = ("onnxruntime",)) -> int:
     from dynamoma.predict.checkpoint import check_feature_config
     from dynamoma.predict.diffusion import load_predictor
-    from dynamoma.predict.runtime import BACKENDS
+    from dynamoma.predict.runtime import check_backend
 
-    backends = tuple(backends)
-    unknown = [b for b in backends if b not in BACKENDS]
-    if not backends or unknown:
-        raise ValueError(f"backends: give one or more of {', '.join(BACKENDS)} (got {', '.join(backends) or 'none'})")
+    backends = tuple(check_backend(b) for b in backends)
+    if not backends:
+        raise ValueError("eval-predictor: no backend given")
     d = load_split(data)
     if max_frames and len(d) > max_frames:
         d = d.subset(np.sort(np.random.default_rng(0).choice(len(d), max_frames, replace=False)))

@@ -11,8 +11,8 @@ is handed to a runtime as one graph, built on the first batch-1 call:
 * ``"torchscript"``: traced, frozen and optimised for inference by TorchScript;
 * ``"eager"``: no compilation (the PyTorch modules as they are).
 
-Both compiled graphs reproduce the eager modules to float32 rounding (trajectories within
-1e-6 of their normalised scale); they are not bit-identical to each other. A graph that
+Both compiled graphs reproduce the eager modules to float32 rounding (tested within 1e-5
+on the normalised trajectories); they are not bit-identical to each other. A graph that
 cannot be built falls back to the eager modules with a warning (compilation is an
 optimisation only). Batches of several histories always run eagerly.
 """
@@ -27,13 +27,20 @@ import torch
 
 from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore, Sampler
 
-__all__ = ["BACKENDS", "compile_sampler"]
+__all__ = ["BACKENDS", "check_backend", "compile_sampler"]
 
 #: The runtimes a predictor's batch-1 pass can run on (module docstring).
 BACKENDS = ("onnxruntime", "torchscript", "eager")
 
 #: The arguments of the compiled pass, in order: the context tensors, then the noise.
 INPUT_NAMES = (*CONTEXT_KEYS, "noise")
+
+
+def check_backend(backend: str) -> str:
+    """``backend`` if it is one of :data:`BACKENDS`, else ``ValueError`` naming them."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown predictor backend {backend!r}; known: {', '.join(BACKENDS)}")
+    return backend
 
 
 def compile_sampler(core: PredictorCore, example: tuple[torch.Tensor, ...], backend: str,
@@ -43,9 +50,7 @@ def compile_sampler(core: PredictorCore, example: tuple[torch.Tensor, ...], back
     ``(*args) -> (trajectories, logits)`` (torch tensors), or ``None`` for ``"eager"`` and
     when the graph cannot be built (a warning says why). ``num_threads``: ONNX Runtime's
     intra-op threads (``None``: its default, every core); TorchScript uses torch's."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown predictor backend {backend!r}; known: {', '.join(BACKENDS)}")
-    if backend == "eager":
+    if check_backend(backend) == "eager":
         return None
     try:
         with warnings.catch_warnings():
