@@ -29,7 +29,10 @@ grasp:
    rule): the close rule asks the tcp, moved by its velocity, to be on the grasp when the
    fingers meet it, which a tcp kept ahead of the grasp never is.
 4. Close with the shared :class:`CloseRule`: from where the agent's own prediction puts
-   the grasp when the fingers meet it, not from where it is now.
+   the grasp when the fingers meet it, not from where it is now. Optionally
+   (``backoff_after`` > 0; off by default), a tcp held off its target near the grasp (the
+   gripper pressing on the object) backs off to the stand-off for ``reopen_time`` s and
+   approaches again.
 5. While the fingers close, keep tracking; once they have stopped, lift if they hold
    something (the opening stayed above ``empty_opening``), else reopen and try again; also
    reopen if the fingers close on nothing during the lift or the object is seen staying
@@ -209,6 +212,11 @@ class GraspAgent:
     gripped: reopen.
     ``lead_fade``: the lead of the anticipation target fades out inside ``d_near`` (see the
     module docstring).
+    ``backoff_after`` (s; 0: never): while approaching with the tcp within
+    ``backoff_range`` m of the grasp, a tcp more than ``backoff_tol`` m from its own target
+    for that long is blocked (pressing on the object, which the QP cannot push through):
+    it backs off along the approach axis to the full stand-off for ``reopen_time`` s (the
+    ``reopen`` phase), drops its commitment to the grasp and approaches again.
     """
 
     name = "base"
@@ -243,6 +251,9 @@ class GraspAgent:
         search_pitch_max: float = 0.6,
         velocity_filter: float = 0.1,
         lead_fade: bool = True,
+        backoff_after: float = 0.0,
+        backoff_tol: float = 0.03,
+        backoff_range: float = 0.10,
     ) -> None:
         self.horizon, self.dt, self.standoff, self.memory = horizon, dt, standoff, memory
         self.gaze_release, self.commit_distance = gaze_release, commit_distance
@@ -262,6 +273,10 @@ class GraspAgent:
                 f"0 <= search_start <= the full amplitude search_rate * search_period / 2 pi (got {search_start}), "
                 f"search_gain > 0 (got {search_gain}) and 0 <= search_pitch_max <= pi / 2 (got {search_pitch_max})")
         self.lead_fade = lead_fade
+        if not (backoff_after >= 0 and backoff_tol > 0 and backoff_range > 0):
+            raise ValueError(f"backoff: need backoff_after >= 0 (got {backoff_after}), backoff_tol > 0 "
+                             f"(got {backoff_tol}) and backoff_range > 0 (got {backoff_range})")
+        self.backoff_after, self.backoff_tol, self.backoff_range = backoff_after, backoff_tol, backoff_range
         self.tracker = ObjectTracker(memory=memory)
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=history)
         GraspAgent.reset(self)  # subclasses set up their own state after this
@@ -276,6 +291,9 @@ class GraspAgent:
         self.tcp_velocity = np.zeros(3)
         self.phase = "approach"  # approach | closing | lift | reopen
         self._phase_since = 0.0
+        self._blocked_since: float | None = None  # when the tcp was first seen held off its target
+        self._backing_off = False  # a reopen phase that backs off from a blocked approach
+        self.backoffs = 0
         self._openings: deque[float] = deque(maxlen=4)
         self._lift_target: np.ndarray | None = None
         self._lift_drop: float | None = None  # tcp height above the object origin, first seen in the lift
@@ -367,6 +385,10 @@ class GraspAgent:
             close = self.last_rule_close = self.close_rule.update(*self.last_rule_inputs)
             if close:
                 self._set_phase("closing", t)
+            elif self._blocked(T_tcp[:3, 3], g_cur, target, t):
+                self._set_phase("reopen", t)
+                self._backing_off, self._committed = True, False
+                self.backoffs += 1
         # Near the grasp the gripper itself keeps the object in view; the gaze task would
         # only fight the final alignment.
         gaze = None if np.linalg.norm(T_tcp[:3, 3] - g_cur[:3]) < self.gaze_release else p_center
@@ -392,7 +414,7 @@ class GraspAgent:
         twist = np.zeros(6)
         twist[:3] = (1.0 - alpha) * (traj[0, :3] - g_cur[:3]) / self.dt
         target = T_star.copy()
-        target[:3, 3] -= alpha * self.standoff * T_star[:3, 2]
+        target[:3, 3] -= (1.0 if self._backing_off else alpha) * self.standoff * T_star[:3, 2]
         self.last_target, self.last_alpha = target, alpha
         return target, twist, traj, alpha
 
@@ -506,8 +528,24 @@ class GraspAgent:
         elif not close and self.phase == "closing" and self._phase_since == t:
             self._set_phase("approach", t)
 
+    def _blocked(self, p_tcp: np.ndarray, g_cur: np.ndarray, target: np.ndarray, t: float) -> bool:
+        """Whether the approach is blocked (``backoff_after``): the tcp near the grasp and
+        held off its target for ``backoff_after`` s."""
+        if not self.backoff_after:
+            return False
+        if (np.linalg.norm(p_tcp - g_cur[:3]) < self.backoff_range
+                and np.linalg.norm(p_tcp - target[:3, 3]) > self.backoff_tol):
+            if self._blocked_since is None:
+                self._blocked_since = t
+            return t - self._blocked_since >= self.backoff_after
+        self._blocked_since = None
+        return False
+
     def _set_phase(self, phase: str, t: float) -> None:
         self.phase, self._phase_since = phase, t
+        self._blocked_since = None
+        if phase != "reopen":
+            self._backing_off = False
         if phase != "closing":
             self.close_rule.reset()
 

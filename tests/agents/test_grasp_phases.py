@@ -74,3 +74,43 @@ def test_the_close_rule_can_be_revised_on_other_inputs():
     assert rule.revise(at, still, at, at)  # the same step on the moved inputs: the second near step
     assert not rule.revise(at, still, off, off)  # and back: revising twice replaces, never adds
     assert rule.update(at, still, at, at) is False and rule.update(at, still, at, at) is True
+
+
+def _pressing(t, short=0.04):
+    """A static grasp, the tcp held ``short`` m before it on the approach axis."""
+    obs = _obs(t, 0.08)
+    obs["tcp_pose"] = make_transform(R_GRASP, np.array([1.0 - short, 0.0, 0.8]))
+    return obs
+
+
+def test_a_blocked_approach_backs_off_to_the_standoff_and_comes_back():
+    agent = GraspAgent(backoff_after=0.1, backoff_tol=0.03)
+    agent.reset()
+    t, phases = 0.0, []
+    while t < 0.2:
+        a = agent.act(_pressing(t))
+        phases.append(agent.phase)
+        t += 0.02
+    assert phases[:5] == ["approach"] * 5 and agent.phase == "reopen" and agent.backoffs == 1 and not a["close"]
+    # Backing off: the target is the grasp moved back along its approach axis by the stand-off.
+    a = agent.act(_pressing(t))
+    assert np.allclose(a["tcp_target"][:3, 3], [1.0 - agent.standoff, 0.0, 0.8], atol=1e-9)
+    # After reopen_time it approaches again, the target back on the grasp.
+    a = agent.act(_pressing(t + agent.reopen_time + 0.02))
+    assert agent.phase == "approach" and np.allclose(a["tcp_target"][:3, 3], [1.0, 0.0, 0.8], atol=1e-9)
+
+
+def test_without_backoff_or_when_the_tcp_follows_its_target_nothing_backs_off():
+    for agent, short in ((GraspAgent(), 0.04), (GraspAgent(backoff_after=0.1), 0.01)):
+        agent.reset()
+        for k in range(30):
+            agent.act(_pressing(0.02 * k, short))
+        assert agent.backoffs == 0 and agent.phase != "reopen"
+
+
+def test_bad_backoff_settings_are_refused():
+    import pytest
+
+    for kwargs in ({"backoff_after": -1.0}, {"backoff_tol": 0.0}, {"backoff_range": float("nan")}):
+        with pytest.raises(ValueError, match="backoff"):
+            GraspAgent(**kwargs)
