@@ -32,15 +32,16 @@ __all__ = ["DynamomaAgent"]
 class DynamomaAgent(GraspAgent):
     """``checkpoint``: a predictor checkpoint (default: the committed one, or
     ``$DYNAMOMA_PREDICTOR``); ``seed``: the predictor's noise seed; ``backend``: the
-    runtime of its network pass (:mod:`dynamoma.predict.runtime`; ``"torchscript"``
-    reproduces episodes recorded before ONNX Runtime became the default); ``buffer``
+    runtime of its network pass (:mod:`dynamoma.predict.runtime`; ``None``:
+    ``$DYNAMOMA_PREDICTOR_BACKEND`` or ``"onnxruntime"``; ``"torchscript"`` replays the
+    episodes recorded before ONNX Runtime became the default); ``buffer``
     control steps of observations are kept for the predictor's history (default: enough
     to span the predictor's history grid at a 50 Hz control rate)."""
 
     name = "dynamoma"
 
     def __init__(self, checkpoint: str | Path | None = None, seed: int = 0, buffer: int | None = None,
-                 predictor=None, backend: str = "onnxruntime", **kwargs) -> None:
+                 predictor=None, backend: str | None = None, **kwargs) -> None:
         super().__init__(**kwargs)
         if predictor is None:
             from dynamoma.predict.diffusion import load_predictor

@@ -34,7 +34,7 @@ from dynamoma.predict.checkpoint import check_feature_config, load_checkpoint, t
 from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features
 from dynamoma.predict.interface import History, Prediction
-from dynamoma.predict.runtime import check_backend, compile_sampler
+from dynamoma.predict.runtime import check_backend, compile_sampler, default_backend
 from dynamoma.predict.selection import SELECTIONS, confidences, mode_risks, sticky_risk_select, sticky_select
 
 __all__ = [
@@ -58,18 +58,20 @@ class LearnedPredictor:
     confidences), ``selection`` (``"confidence"`` or ``"risk"``) and ``keep_ratio`` (of the
     sticky selection a caller that predicts at every step applies, :meth:`reselect`) come
     from the checkpoint's meta. ``backend``: the runtime of the batch-1 pass
-    (:mod:`dynamoma.predict.runtime`: ``"onnxruntime"``, ``"torchscript"`` or ``"eager"``);
+    (:mod:`dynamoma.predict.runtime`: ``"onnxruntime"``, ``"torchscript"`` or ``"eager"``;
+    ``None``: :func:`~dynamoma.predict.runtime.default_backend`);
     ``num_threads``: the threads it may use (``None``: the runtime's default)."""
 
     method: str = ""
 
     def __init__(self, core: PredictorCore, features: FeatureConfig, seed: int = 0, meta: dict | None = None,
-                 num_threads: int | None = 1, backend: str = "onnxruntime") -> None:
+                 num_threads: int | None = 1, backend: str | None = None) -> None:
         if self.method and core.method != self.method:
             raise ValueError(f"{type(self).__name__} needs a {self.method!r} checkpoint, got {core.method!r}")
         check_feature_config(features, training_data_config(meta), f"{type(self).__name__} (against its training data)")
         self.core, self.features, self.seed, self.meta = core, features, int(seed), meta or {}
-        self.num_threads, self.backend = num_threads, check_backend(backend)
+        self.num_threads = num_threads
+        self.backend = default_backend() if backend is None else check_backend(backend)
         # Fitted on the validation split after training (dynamoma.predict.selection); 1 and
         # 1 (raw confidences, argmax) for checkpoints made before.
         self.temperature = float(self.meta.get("temperature", 1.0))
@@ -196,6 +198,8 @@ def load_predictor(path: str | Path | None = None, seed: int = 0, **kwargs) -> L
     between calls, so sharing it changes no prediction; :meth:`LearnedPredictor.load`
     builds a private one."""
     p = Path(path or default_checkpoint())
+    if kwargs.get("backend") is None:
+        kwargs["backend"] = default_backend()  # resolved here, so the cache key names it
     try:
         st = p.resolve().stat()
         key = (str(p.resolve()), st.st_size, st.st_mtime_ns, int(seed), tuple(sorted(kwargs.items())))

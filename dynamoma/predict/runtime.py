@@ -11,6 +11,10 @@ is handed to a runtime as one graph, built on the first batch-1 call:
 * ``"torchscript"``: traced, frozen and optimised for inference by TorchScript;
 * ``"eager"``: no compilation (the PyTorch modules as they are).
 
+``$DYNAMOMA_PREDICTOR_BACKEND`` sets the default (:func:`default_backend`): benchmark
+records made before ONNX Runtime became the default used ``"torchscript"``, and replay
+bit for bit only with it.
+
 Both compiled graphs reproduce the eager modules to float32 rounding (tested within 1e-5
 on the normalised trajectories); they are not bit-identical to each other. A graph that
 cannot be built falls back to the eager modules with a warning (compilation is an
@@ -20,6 +24,7 @@ optimisation only). Batches of several histories always run eagerly.
 from __future__ import annotations
 
 import io
+import os
 import warnings
 from typing import Callable
 
@@ -27,13 +32,24 @@ import torch
 
 from dynamoma.predict.core import CONTEXT_KEYS, PredictorCore, Sampler
 
-__all__ = ["BACKENDS", "check_backend", "compile_sampler"]
+__all__ = ["BACKENDS", "check_backend", "compile_sampler", "default_backend"]
 
 #: The runtimes a predictor's batch-1 pass can run on (module docstring).
 BACKENDS = ("onnxruntime", "torchscript", "eager")
 
 #: The arguments of the compiled pass, in order: the context tensors, then the noise.
 INPUT_NAMES = (*CONTEXT_KEYS, "noise")
+
+
+def default_backend() -> str:
+    """``$DYNAMOMA_PREDICTOR_BACKEND`` if set (checked), else ``"onnxruntime"``."""
+    env = os.environ.get("DYNAMOMA_PREDICTOR_BACKEND")
+    if not env:
+        return "onnxruntime"
+    try:
+        return check_backend(env)
+    except ValueError as exc:
+        raise ValueError(f"$DYNAMOMA_PREDICTOR_BACKEND: {exc}") from None
 
 
 def check_backend(backend: str) -> str:

@@ -397,3 +397,15 @@ def test_position_assignment_ignores_the_rotations_and_risk_selection():
     assert core3.select(traj, logits, "risk").tolist() in ([0], [1])
     with pytest.raises(ValueError):
         DiffusionConfig(assign="nope")
+
+
+def test_the_default_backend_comes_from_the_environment(predictors, monkeypatch):
+    pred, _ = predictors["truncated"]
+    monkeypatch.delenv("DYNAMOMA_PREDICTOR_BACKEND", raising=False)
+    assert type(pred)(pred.core, pred.features).backend == "onnxruntime"
+    monkeypatch.setenv("DYNAMOMA_PREDICTOR_BACKEND", "torchscript")
+    assert type(pred)(pred.core, pred.features).backend == "torchscript"
+    assert type(pred)(pred.core, pred.features, backend="eager").backend == "eager"  # an explicit one wins
+    monkeypatch.setenv("DYNAMOMA_PREDICTOR_BACKEND", "gpu")
+    with pytest.raises(ValueError, match=r"\$DYNAMOMA_PREDICTOR_BACKEND: unknown predictor backend 'gpu'"):
+        type(pred)(pred.core, pred.features)
