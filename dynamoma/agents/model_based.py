@@ -362,6 +362,7 @@ class GraspAgent:
         self.last_mode = self.phase
         if T_obj is None:
             self.last_mode = "search"
+            self._blocked_since = None
             return self._search(obs)
         g_cur = self.current_grasp(obs, T_obj)
         self.last_g_cur = g_cur
@@ -371,6 +372,7 @@ class GraspAgent:
         if g_cur is None:
             self._history.clear()
             self.close_rule.reset()
+            self._blocked_since = None
             self.last_alpha = 1.0
             target = approach_pose(T_tcp[:3, 3], p_center, self.standoff)
             self.last_target = target

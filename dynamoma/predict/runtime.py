@@ -105,5 +105,4 @@ def _onnx_session(core: PredictorCore, example: tuple[torch.Tensor, ...], num_th
         traj, logits = session.run(None, {INPUT_NAMES[k]: args[k].numpy() for k in keep})
         return torch.from_numpy(traj), torch.from_numpy(logits)
 
-    run.session = session  # for inspection (tests, profiling)
     return run
