@@ -421,15 +421,11 @@ def _report(args: argparse.Namespace) -> int:
     inputs = {Path(r).resolve() for r in args.results}
     outputs = {}
     figure = None
-    if not args.no_figure:  # with --table, only a figure asked for by --figure
-        if args.figure:
-            figure = args.figure
-        elif args.table is not None:
-            pass
-        elif args.markdown:
-            figure = str(Path(args.markdown).with_suffix(".png"))
-        else:
-            figure = f"out/report/{Path(args.results[0]).stem}_report.png"
+    if args.figure:
+        figure = args.figure
+    elif not args.no_figure and args.table is None:  # with --table, only a figure asked for by --figure
+        figure = (str(Path(args.markdown).with_suffix(".png")) if args.markdown
+                  else f"out/report/{Path(args.results[0]).stem}_report.png")
     for flag, path in (("--markdown", args.markdown), ("--json", args.json), ("--figure", figure)):
         if path is None:
             continue

@@ -115,7 +115,7 @@ class LearnedPredictor:
         try:
             with torch.inference_mode():
                 noise = self.core.initial_noise(len(feats), gen)
-                if noise is None:  # regression: no noise (the traced graph takes a placeholder)
+                if noise is None:  # regression: no noise (the compiled graph takes a placeholder)
                     noise = torch.zeros(0)
                 sampler = self._sampler(ctx, noise) if len(feats) == 1 else None
                 if sampler is None:
