@@ -98,35 +98,43 @@ class KalmanFilterPredictor:
     rot_meas_noise: float = 0.05  # rad
 
     def _filter(self, times, meas, q_acc, r_meas):
-        """One 3-D constant-velocity filter over H x 3 measurements (positions, or rotation
-        vectors); returns the filtered value and rate at the last time.
+        """Constant-velocity filters over H x F x 3 measurements (``F`` filters sharing
+        the times: positions, rotation vectors), with per-filter noises ``q_acc``,
+        ``r_meas`` (F,); returns each filter's value and rate at the last time (F x 3).
 
-        The three axes share the model and the noises, so the 6 x 6 covariance stays
-        ``kron(P2, I3)``: the filter runs on the 2 x 2 ``P2`` with a (2, 3) state [value;
-        rate], the same numbers as the full filter (up to rounding) at a fraction of the cost.
+        The three axes of a filter share the model and the noises, so its 6 x 6 covariance
+        stays ``kron(P2, I3)``: each filter runs on a 2 x 2 ``P2`` with a (2, 3) state
+        [value; rate], the same numbers as the full filter (up to rounding). The filters
+        are stepped together, state ``(2, F x 3)``: the same operations on each element
+        as one filter at a time (bit for bit), in one pass over the history.
         """
-        s = np.stack([meas[0], np.zeros(3)])
-        P = np.array([[r_meas**2, 0.0], [0.0, 1.0]])
-        r2, q2 = r_meas**2, q_acc**2
+        n_f = meas.shape[1]
+        r2, q2 = np.square(r_meas), np.square(q_acc)
+        s = np.zeros((2, 3 * n_f))
+        s[0] = meas[0].ravel()
+        P = np.zeros((n_f, 2, 2))
+        P[:, 0, 0], P[:, 1, 1] = r2, 1.0
+        q2 = q2[:, None, None]
         for k in range(1, len(times)):
             h = times[k] - times[k - 1]
             F = np.array([[1.0, h], [0.0, 1.0]])
             s = F @ s
             P = F @ P @ F.T + q2 * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
-            K = P[:, 0] / (P[0, 0] + r2)
-            s = s + K[:, None] * (meas[k] - s[0])
-            P = P - np.outer(K, P[0])  # (I - K H) P with H = [1 0]
-        return s[0], s[1]
+            K = P[:, :, 0] / (P[:, 0, 0] + r2)[:, None]  # (F, 2): each filter's gain
+            s = s + np.repeat(K.T, 3, axis=1) * (meas[k].ravel() - s[0])
+            P = P - K[:, :, None] * P[:, None, 0]  # (I - K H) P with H = [1 0]
+        return s[0].reshape(n_f, 3), s[1].reshape(n_f, 3)
 
     def predict(self, history: History) -> Prediction:
         _check(history)
         t, g = history.times, history.grasps
-        p, v = self._filter(t, g[:, :3], self.accel_noise, self.pos_meas_noise)
         # Rotation vectors relative to the newest observation are small and continuous
         # over a short history: a linear filter on them is a filter on SO(3) in that chart.
         R_last = r6_to_matrix(g[-1, 3:])
         rel = so3_log(_aligned_rotations(g, R_last) @ R_last.T)
-        dtheta, w = self._filter(t, rel, self.ang_accel_noise, self.rot_meas_noise)
+        (p, dtheta), (v, w) = self._filter(t, np.stack([g[:, :3], rel], axis=1),
+                                           np.array([self.accel_noise, self.ang_accel_noise]),
+                                           np.array([self.pos_meas_noise, self.rot_meas_noise]))
         R = so3_exp(dtheta) @ R_last
         return _single(rollout_constant_velocity(p, v, R, w, self.horizon, self.dt))
 

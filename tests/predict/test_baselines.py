@@ -49,6 +49,35 @@ def test_kalman_filter_smooths_noise_better_than_raw_extrapolation():
     assert np.mean(errs["kf"]) < np.mean(errs["lin"])
 
 
+def test_kalman_filters_stepped_together_equal_each_run_alone():
+    """The position and rotation filters share one pass over the history: the same
+    numbers, bit for bit, as each filter run on its own, and as the textbook filter on
+    the full 6-D state (value and rate of three axes) up to rounding."""
+    kf = KalmanFilterPredictor()
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        n = int(rng.integers(1, 40))
+        t = np.cumsum(rng.uniform(0.01, 0.06, n))
+        m = rng.normal(size=(n, 2, 3))
+        q, r = np.array([0.5, 1.0]), np.array([0.01, 0.05])
+        value, rate = kf._filter(t, m, q, r)
+        for f in range(2):
+            v1, r1 = kf._filter(t, m[:, f:f + 1], q[f:f + 1], r[f:f + 1])
+            assert np.array_equal(v1[0], value[f]) and np.array_equal(r1[0], rate[f])
+        # Textbook constant-velocity filter, state [x, y, z, vx, vy, vz], of the first one.
+        x, P = np.r_[m[0, 0], np.zeros(3)], np.diag(np.r_[np.full(3, r[0] ** 2), np.ones(3)])
+        Hm = np.hstack([np.eye(3), np.zeros((3, 3))])
+        for k in range(1, n):
+            h = t[k] - t[k - 1]
+            F = np.block([[np.eye(3), h * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+            Q = q[0] ** 2 * np.kron([[h ** 3 / 3, h ** 2 / 2], [h ** 2 / 2, h]], np.eye(3))
+            x, P = F @ x, F @ P @ F.T + Q
+            K = P @ Hm.T @ np.linalg.inv(Hm @ P @ Hm.T + r[0] ** 2 * np.eye(3))
+            x, P = x + K @ (m[k, 0] - Hm @ x), (np.eye(6) - K @ Hm) @ P
+        np.testing.assert_allclose(value[0], x[:3], atol=1e-9)
+        np.testing.assert_allclose(rate[0], x[3:], rtol=1e-7, atol=1e-7)
+
+
 def test_short_and_bad_histories():
     one = History(times=[0.0], grasps=[np.r_[0.5, 0, 0.8, matrix_to_r6(np.eye(3))]])
     for cls in (LinearExtrapolation, KalmanFilterPredictor):
