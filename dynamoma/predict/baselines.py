@@ -106,7 +106,8 @@ class KalmanFilterPredictor:
         stays ``kron(P2, I3)``: each filter runs on a 2 x 2 ``P2`` with a (2, 3) state
         [value; rate], the same numbers as the full filter (up to rounding). The filters
         are stepped together, state ``(2, F x 3)``: the same operations on each element
-        as one filter at a time (bit for bit), in one pass over the history.
+        as one filter at a time, in one pass over the history (bit for bit the same
+        numbers on the machines measured).
         """
         n_f = meas.shape[1]
         r2, q2 = np.square(r_meas), np.square(q_acc)

@@ -51,8 +51,10 @@ def test_kalman_filter_smooths_noise_better_than_raw_extrapolation():
 
 def test_kalman_filters_stepped_together_equal_each_run_alone():
     """The position and rotation filters share one pass over the history: the same
-    numbers, bit for bit, as each filter run on its own, and as the textbook filter on
-    the full 6-D state (value and rate of three axes) up to rounding."""
+    numbers as each filter run on its own (bit for bit where the BLAS kernel rounds the
+    2 x 6 and 2 x 3 products alike, as on the machines measured; the test allows the last
+    digits), and as the textbook filter on the full 6-D state (value and rate of three
+    axes) up to rounding."""
     kf = KalmanFilterPredictor()
     rng = np.random.default_rng(3)
     for _ in range(50):
@@ -63,7 +65,8 @@ def test_kalman_filters_stepped_together_equal_each_run_alone():
         value, rate = kf._filter(t, m, q, r)
         for f in range(2):
             v1, r1 = kf._filter(t, m[:, f:f + 1], q[f:f + 1], r[f:f + 1])
-            assert np.array_equal(v1[0], value[f]) and np.array_equal(r1[0], rate[f])
+            np.testing.assert_allclose(v1[0], value[f], rtol=1e-13, atol=1e-15)
+            np.testing.assert_allclose(r1[0], rate[f], rtol=1e-13, atol=1e-15)
         # Textbook constant-velocity filter, state [x, y, z, vx, vy, vz], of the first one.
         x, P = np.r_[m[0, 0], np.zeros(3)], np.diag(np.r_[np.full(3, r[0] ** 2), np.ones(3)])
         Hm = np.hstack([np.eye(3), np.zeros((3, 3))])
