@@ -5,7 +5,8 @@ The first two work on the history of the fused grasp ``g_cur`` in the world fram
 predict its next ``horizon`` poses at ``dt`` spacing under constant linear and angular
 velocity (the paper's baselines). :class:`ObjectTwistExtrapolation` instead fits the
 object's constant twist to the observed *object* poses and carries ``g_cur`` rigidly
-along it; it is the learned predictor's motion prior (``FeatureConfig.prior``) on its own.
+along it; it is the learned predictor's motion prior (``FeatureConfig.prior``) on its own,
+with (``twist``) or without (``velocity``) the fitted angular velocity.
 Rotations are handled on SO(3) (log/exp maps), never componentwise, and every observed
 rotation is first replaced by whichever of itself and its 180-degree flip about the
 approach axis is closer to the current estimate (a parallel-jaw grasp's symmetry).
@@ -182,11 +183,18 @@ class ObjectTwistExtrapolation:
     """The newest ``g_cur`` carried rigidly along the object's constant twist, fitted to the
     observed object poses of the last ``window`` s (:func:`fit_object_twist`). Needs
     ``History.object_poses``; with one sample in the window it predicts a constant
-    trajectory."""
+    trajectory.
+
+    ``spin = False`` leaves the fitted angular velocity out: the grasp moves with the
+    object's fitted linear velocity only and keeps its rotation (the ``velocity``
+    baseline). An angular rate fitted to rotations a few degrees noisy over a few tenths of
+    a second is mostly noise, and the grasp's lever arm about the object's centre turns it
+    into position error (docs/predict.md)."""
 
     horizon: int = 8
     dt: float = 0.1
     window: float = 0.4
+    spin: bool = True
 
     def predict(self, history: History) -> Prediction:
         _check(history)
@@ -200,5 +208,7 @@ class ObjectTwistExtrapolation:
         R_now = r6_to_matrix(g[3:])
         if fit is None:
             return _single(rollout_constant_velocity(g[:3], np.zeros(3), R_now, np.zeros(3), self.horizon, self.dt))
+        if not self.spin:
+            return _single(rollout_constant_velocity(g[:3], fit[1], R_now, np.zeros(3), self.horizon, self.dt))
         disp, rots = carry_along_twist(fit, g[:3], self.horizon, self.dt)
         return _single(np.concatenate([g[:3] + disp, matrix_to_r6(rots @ R_now)], axis=1))

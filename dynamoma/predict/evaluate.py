@@ -2,8 +2,9 @@
 
 On a data split (default: the held-out test split) and for every predictor (linear
 extrapolation and the Kalman filter on ``g_cur``, the object-twist extrapolation, i.e. the
-learned predictor's motion prior alone, and each learned checkpoint given), per setting
-and over all frames:
+learned predictor's motion prior alone, with (``twist``) and without (``velocity``) the
+fitted angular velocity, and each learned checkpoint given), per setting and over all
+frames:
 
 * ``ade_cm`` / ``fde_cm``: mean / final position error of the selected mode (cm);
 * ``rot_ade_deg`` / ``rot_fde_deg``: the same for rotation, with the 180-degree symmetric
@@ -190,8 +191,10 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
              "kf": KalmanFilterPredictor(horizon=T, dt=dt, accel_noise=0.25)}
     paths = [Path(p) for p in checkpoints] if checkpoints else _default_checkpoints()
     learned = [load_predictor(p, backend=backends[0]) for p in paths]
-    windows = [lp.features.prior_window for lp in learned if lp.features.prior == "object_cv"]
+    windows = [lp.features.prior_window for lp in learned if lp.features.prior != "none"]
     preds["twist"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=windows[0] if windows else 0.4)
+    # The object's fitted velocity alone; window by val ADE (0.2: 7.02, 0.3: 6.95, 0.4: 7.08 cm).
+    preds["velocity"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=0.3, spin=False)
     for p, lp in zip(paths, learned):
         if lp.horizon != T or abs(lp.dt - dt) > 1e-9:
             raise ValueError(f"{p}: predicts {lp.horizon} x {lp.dt} s, the data has {T} x {dt} s")
@@ -263,12 +266,15 @@ def _other_selections(trajs, confs: np.ndarray, d: SequenceData) -> dict[str, np
 GOAL_MOTION = ("curved", "speed_change", "reversal", "handover_easy", "handover_hard")
 GOAL_PAPER = ("frontal", "lateral", "chasing")
 GOAL_GAIN = 0.25
+#: The model-based predictors a learned one is measured against.
+MODEL_BASED = ("lin", "kf", "twist", "velocity")
 
 
 def goal_check(results: dict, name: str = "dynamoma") -> dict:
     """Per setting, the ADE of ``name`` against the best model-based predictor (lin, kf,
-    twist): on :data:`GOAL_MOTION` at least :data:`GOAL_GAIN` lower, on :data:`GOAL_PAPER`
-    no higher than twist; and its switch rate over all frames at most
+    twist, velocity): on :data:`GOAL_MOTION` at least :data:`GOAL_GAIN` lower, on
+    :data:`GOAL_PAPER` no higher than the motion prior alone (the better of twist and
+    velocity); and its switch rate over all frames at most
     :data:`~dynamoma.predict.selection.MAX_SWITCH_RATE`. Empty without ``name``."""
     preds = results["predictors"]
     if name not in preds:
@@ -279,13 +285,14 @@ def goal_check(results: dict, name: str = "dynamoma") -> dict:
             continue
         ade = preds[name][s]["ade_cm"]
         if s in GOAL_MOTION:
-            ref_name = min(("lin", "kf", "twist"), key=lambda n: preds[n][s]["ade_cm"])
+            ref_name = min(MODEL_BASED, key=lambda n: preds[n][s]["ade_cm"])
             ref = preds[ref_name][s]["ade_cm"]
             out[s] = {"ade_cm": ade, "reference": ref_name, "reference_ade_cm": ref, "gain": 1 - ade / ref,
                       "met": bool(ade <= (1 - GOAL_GAIN) * ref)}
         else:
-            ref = preds["twist"][s]["ade_cm"]
-            out[s] = {"ade_cm": ade, "reference": "twist", "reference_ade_cm": ref, "gain": 1 - ade / ref,
+            ref_name = min(("twist", "velocity"), key=lambda n: preds[n][s]["ade_cm"])
+            ref = preds[ref_name][s]["ade_cm"]
+            out[s] = {"ade_cm": ade, "reference": ref_name, "reference_ade_cm": ref, "gain": 1 - ade / ref,
                       "met": bool(ade <= ref)}
     sw = preds[name]["all"]["switch_rate"]
     out["switch_rate"] = {"value": sw, "max": MAX_SWITCH_RATE, "met": bool(sw <= MAX_SWITCH_RATE)}
@@ -341,7 +348,8 @@ def plot_examples(d: SequenceData, outputs: dict, path: str, n: int = 4) -> None
             picks.append(idx[len(idx) // 2])
     picks = picks[:n] if len(picks) >= n else picks
     fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 4), squeeze=False)
-    colors = {"lin": "tab:orange", "kf": "tab:green", "twist": "tab:red", "vanilla": "tab:purple", "regressor": "tab:brown"}
+    colors = {"lin": "tab:orange", "kf": "tab:green", "twist": "tab:red", "velocity": "tab:pink", "vanilla": "tab:purple",
+              "regressor": "tab:brown"}
     for ax, i in zip(axes[0], picks):
         g = d.grasps[i]
         ok = np.all(np.isfinite(g), 1)

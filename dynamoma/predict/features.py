@@ -21,8 +21,10 @@ constant twist estimated from the observed object poses of the last ``prior_wind
 (least-squares line with free intercept on the centre positions; least-squares slope of
 the rotation vectors relative to the newest rotation): ``b_j = R_F^T (v tau + (exp(w tau)
 - I) r)`` with ``tau = j dt`` and ``r`` the grasp position relative to the fitted object
-centre. The network then predicts what the constant-twist model misses (curvature,
-deceleration, sway); anchors are clustered in the same residual space.
+centre; for ``"object_velocity"``, the same fit's linear velocity alone, ``b_j = R_F^T v
+tau`` (the fitted angular rate, mostly noise over so short a window, left out). The
+network then predicts what the constant-velocity model misses (curvature, deceleration,
+sway); anchors are clustered in the same residual space.
 
 **Context tokens** (all in F, time in s relative to t; the history is resampled on the
 grid ``t - i * history_dt``, ``i = 0 .. H-1``, taking the nearest sample within
@@ -55,7 +57,7 @@ from dynamoma.predict.interface import History, as_transforms
 __all__ = ["FeatureConfig", "Frame", "Features", "encode_history", "world_to_frame", "frame_to_world", "stack_features"]
 
 CAM_DIM, OBJ_DIM, CAND_DIM = 10, 25, 10
-PRIORS = ("none", "object_cv")
+PRIORS = ("none", "object_cv", "object_velocity")
 
 
 @dataclass(frozen=True)
@@ -68,7 +70,7 @@ class FeatureConfig:
     history_len: int = 12
     history_dt: float = 0.04
     max_candidates: int = 16
-    prior: str = "none"  # "none" | "object_cv" (module docstring)
+    prior: str = "none"  # "none" | "object_cv" | "object_velocity" (module docstring)
     prior_window: float = 0.4  # s of object-pose history the prior is fitted on
 
     def __post_init__(self) -> None:
@@ -117,10 +119,13 @@ def object_cv_prior(trel: np.ndarray, objects: np.ndarray, grasp_pos: np.ndarray
     """World displacements (T x 3, m) of a point at ``grasp_pos`` moving rigidly with the
     object under its constant twist fitted to the last ``cfg.prior_window`` s of
     ``objects`` (N x 4 x 4 observed poses at times ``trel`` <= 0 s, newest last; see
-    :func:`~dynamoma.predict.baselines.fit_object_twist`). Too few samples give zero."""
+    :func:`~dynamoma.predict.baselines.fit_object_twist`); with ``cfg.prior =
+    "object_velocity"`` under its fitted linear velocity alone. Too few samples give zero."""
     fit = fit_object_twist(trel, objects, cfg.prior_window)
     if fit is None:
         return np.zeros((cfg.horizon, 3))
+    if cfg.prior == "object_velocity":
+        return fit[1] * (cfg.dt * np.arange(1, cfg.horizon + 1))[:, None]
     return carry_along_twist(fit, grasp_pos, cfg.horizon, cfg.dt)[0]
 
 
@@ -180,7 +185,7 @@ def encode_history(history: History, cfg: FeatureConfig = FeatureConfig()) -> Fe
     obj[:, 19:25] = matrix_to_r6(Rt @ Rg, check=False)
     cam[~mask] = 0.0
     obj[~mask] = 0.0
-    if cfg.prior == "object_cv":
+    if cfg.prior != "none":
         frame.prior = object_cv_prior(trel[mask], To[mask], origin, cfg) @ R_F
 
     M = cfg.max_candidates

@@ -66,7 +66,7 @@ class TrainConfig:
     mirror: bool = False  # add the y -> -y mirrored copy of every training frame
     select: str = "argmax"  # mode selection at inference (and validation): "argmax" | "risk"
     patience: int = 0  # stop after this many validations without a better val ADE (0: off)
-    prior: str = "none"  # motion prior of the trajectory representation: "none" | "object_cv"
+    prior: str = "none"  # motion prior of the trajectory representation: "none" | "object_cv" | "object_velocity"
     prior_window: float = 0.4  # s
     trunc_steps: int = 50
     infer_steps: int = 2

@@ -3,7 +3,7 @@ import pytest
 
 from dynamoma.kinematics.rotations import FLIP_Z, matrix_to_r6, r6_to_matrix, rotation_distance, so3_exp
 from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation
-from dynamoma.predict.interface import History
+from dynamoma.predict.interface import History, as_transforms
 
 
 def _constant_velocity_history(n=10, dt=0.1, flip_every_other=False, noise=0.0, seed=0):
@@ -113,3 +113,24 @@ def test_object_twist_extrapolation_carries_the_grasp_with_the_object():
         ObjectTwistExtrapolation().predict(History(times=h.times, grasps=h.grasps))
     one = History(times=h.times[-1:], grasps=h.grasps[-1:], object_poses=h.object_poses[-1:])
     assert np.allclose(ObjectTwistExtrapolation(horizon=3).predict(one).best, h.grasps[-1])
+
+
+def test_the_velocity_baseline_leaves_the_objects_spin_out():
+    """``spin=False``: the grasp moves with the object centre's fitted velocity and keeps
+    its rotation; for an object that does not turn it is the twist extrapolation."""
+    from conftest import synthetic_sample
+
+    from dynamoma.predict.baselines import ObjectTwistExtrapolation
+
+    rng = np.random.default_rng(2)
+    h, target = synthetic_sample(rng)  # centre at constant velocity, the object spinning slowly
+    o = as_transforms(h.object_poses)
+    v = (o[-1, :3, 3] - o[0, :3, 3]) / (h.times[-1] - h.times[0])
+    pred = ObjectTwistExtrapolation(horizon=8, dt=0.1, window=0.3, spin=False).predict(h).best
+    np.testing.assert_allclose(pred[:, :3], h.grasps[-1, :3] + v * 0.1 * np.arange(1, 9)[:, None], atol=1e-9)
+    np.testing.assert_allclose(pred[:, 3:], np.broadcast_to(h.grasps[-1, 3:], (8, 6)), atol=1e-12)
+    assert np.abs(pred[:, :3] - target[:, :3]).max() > 1e-4  # the spin's arc is what it leaves out
+    still = History(times=h.times, grasps=np.array([np.r_[g[:3], h.grasps[-1, 3:]] for g in h.grasps]),
+                    object_poses=np.array([np.r_[T[:3, 3], matrix_to_r6(o[-1, :3, :3])] for T in o]))
+    np.testing.assert_allclose(ObjectTwistExtrapolation(window=0.3, spin=False).predict(still).best,
+                               ObjectTwistExtrapolation(window=0.3).predict(still).best, atol=1e-9)

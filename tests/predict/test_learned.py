@@ -11,7 +11,7 @@ from dynamoma.predict.checkpoint import FORMAT_VERSION, load_checkpoint, save_ch
 from dynamoma.predict.core import PredictorCore
 from dynamoma.predict.diffusion import DiffusionPredictor, RegressionPredictor, VanillaDiffusionPredictor, load_predictor
 from dynamoma.predict.features import FeatureConfig, encode_history, frame_to_world, stack_features, world_to_frame
-from dynamoma.predict.interface import History
+from dynamoma.predict.interface import History, as_transforms
 from dynamoma.predict.losses import closest_anchor_torch, multimode_loss
 from dynamoma.predict.normalize import RangeNormalizer
 from dynamoma.predict.schedule import NoiseSchedule, scaled_linear_betas
@@ -187,6 +187,12 @@ def test_object_cv_prior_is_exact_for_a_constant_twist():
     assert np.all(encode_history(one, cfg).frame.prior == 0.0)
     with pytest.raises(ValueError, match="prior"):
         FeatureConfig(prior="quadratic")
+    # object_velocity: the centre's fitted velocity alone (the spin left out), in F.
+    fv = encode_history(h, FeatureConfig(prior="object_velocity", prior_window=0.3))
+    o = as_transforms(h.object_poses)
+    v = (o[-1, :3, 3] - o[0, :3, 3]) / (h.times[-1] - h.times[0])
+    np.testing.assert_allclose(fv.frame.prior, (v * 0.1 * np.arange(1, 9)[:, None]) @ fv.frame.R, atol=1e-9)
+    assert np.abs(fv.frame.prior - f.frame.prior).max() > 1e-4  # the twist's arc is not in it
     with pytest.raises(ValueError, match=r"\(\.\.\., 8, 9\)"):
         world_to_frame(target[:5], f.frame)
 
