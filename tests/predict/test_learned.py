@@ -415,3 +415,18 @@ def test_the_default_backend_comes_from_the_environment(predictors, monkeypatch)
     monkeypatch.setenv("DYNAMOMA_PREDICTOR_BACKEND", "gpu")
     with pytest.raises(ValueError, match=r"\$DYNAMOMA_PREDICTOR_BACKEND: unknown predictor backend 'gpu'"):
         type(pred)(pred.core, pred.features)
+
+
+def test_the_committed_velocity_prior_candidate_loads_and_predicts():
+    """The candidate checkpoint of models/predictor/candidates/velocity_prior (not the
+    default): its motion prior is the object's fitted velocity, and it predicts 20 finite
+    modes from a history."""
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "models/predictor/candidates/velocity_prior/predictor.pt"
+    pred = load_predictor(path, backend="eager")
+    assert pred.features.prior == "object_velocity" and pred.keep_ratio == pytest.approx(0.2)
+    h, _ = synthetic_sample(np.random.default_rng(0))
+    p = pred.predict(h)
+    assert p.trajectories.shape == (20, 8, 9) and np.isfinite(p.trajectories).all()
+    assert p.confidences.sum() == pytest.approx(1.0, abs=1e-5)
