@@ -302,7 +302,8 @@ def _collect(args: argparse.Namespace) -> int:
         cfg = CollectConfig(
             settings=settings, episodes={"train": args.train, "val": args.val, "test": args.test},
             episode_steps=args.episode_steps, frame_every=args.frame_every, seed=args.seed,
-            history_len=args.history_len, history_dt=args.history_dt, grasp_source=args.grasp_source, agent=args.agent,
+            history_len=args.history_len, history_dt=args.history_dt, grasp_source=args.grasp_source,
+            agents=tuple(x.strip() for x in args.agent.split(",")),
             train_objects=tuple(args.train_objects.split(",")) if args.train_objects else "train",
             test_objects=tuple(args.test_objects.split(",")) if args.test_objects else "test",
         )
@@ -784,7 +785,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--test-objects", help="comma-separated test objects (default: all of the test split)")
     s.add_argument("--grasp-source", choices=("camera", "annotations"), default="camera",
                    help="grasp candidates from the wrist camera's detector, or the annotations (faster)")
-    s.add_argument("--agent", default="kf", help="the hand-written, non-privileged agent that drives the episodes (default kf)")
+    s.add_argument("--agent", default="kf",
+                   help="the non-privileged agent that drives the episodes (default kf): a hand-written one or a "
+                        "policy on one (dynamoma-rl, ...); a comma-separated mix of n: episode seed s is driven by "
+                        "the (s mod n)-th")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--resume", action="store_true",
                    help="continue a stopped collection in --out (same config; finished episodes are kept)")

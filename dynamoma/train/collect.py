@@ -2,8 +2,10 @@
 (``dynamoma collect``; the format is :mod:`dynamoma.predict.data`).
 
 Episodes of the given settings (default: all eight) are driven by the ``kf`` controller
-(``agent``; any non-privileged hand-written agent) in camera mode (``grasp_source``) with smooth action
-noise (an Ornstein-Uhlenbeck offset of ``noise_pos`` m / ``noise_rot_deg`` deg on the tcp
+(``agents``: any non-privileged hand-written agent, or a policy on one such as ``dynamoma-rl``;
+``NAME@WEIGHTS`` for other weights; with several, episode seed ``s`` is driven by
+``agents[s % len(agents)]``) in camera mode
+(``grasp_source``) with smooth action noise (an Ornstein-Uhlenbeck offset of ``noise_pos`` m / ``noise_rot_deg`` deg on the tcp
 target, time constant ``noise_tau`` s), so the robot and the wrist camera move the way a
 grasping robot does; in a fraction ``hover_prob`` of the episodes the close is suppressed
 so the robot keeps tracking the object at close range until the episode ends.
@@ -63,7 +65,7 @@ class CollectConfig:
     noise_tau: float = 0.5
     hover_prob: float = 0.7
     grasp_source: str = "camera"
-    agent: str = "kf"
+    agents: tuple[str, ...] = ("kf",)
     train_objects: tuple[str, ...] | str = "train"  # "train" = every training object, or names
     test_objects: tuple[str, ...] | str = "test"
     seed: int = 0
@@ -74,19 +76,26 @@ class CollectConfig:
             raise ValueError(f"unknown settings {unknown}: choose from {SETTINGS}")
         if self.grasp_source not in ("camera", "annotations"):
             raise ValueError(f"grasp_source must be 'camera' or 'annotations', got {self.grasp_source!r}")
-        from dynamoma.agents import AGENTS, GraspAgent
+        from dynamoma.agents import AGENTS, GraspAgent, RLAgent
 
-        if self.agent not in AGENTS:
-            raise ValueError(f"unknown agent {self.agent!r}: choose from {sorted(AGENTS)}")
-        if not issubclass(AGENTS[self.agent], GraspAgent):
-            # The frames read the driving agent's tracked grasp (GraspAgent.last_g_cur).
-            usable = sorted(k for k, c in AGENTS.items() if issubclass(c, GraspAgent) and k not in PRIVILEGED_AGENTS)
-            raise ValueError(f"agent {self.agent!r} is not a hand-written grasp agent; collection drives one of {usable}")
-        if self.agent in PRIVILEGED_AGENTS:
-            raise ValueError(f"agent {self.agent!r} reads ground truth: its grasps are not observations")
+        if isinstance(self.agents, str) or not self.agents:
+            raise ValueError(f"agents must be a non-empty tuple of agent names, got {self.agents!r}")
+        for name in self.agents:
+            cls = AGENTS.get(name.partition("@")[0])  # NAME@WEIGHTS: agent NAME with those weights
+            if cls is None:
+                raise ValueError(f"unknown agent {name!r}: choose from {sorted(AGENTS)}")
+            if name in PRIVILEGED_AGENTS or getattr(cls, "privileged", False):
+                raise ValueError(f"agent {name!r} reads ground truth: its grasps are not observations")
+            if not issubclass(cls, (GraspAgent, RLAgent)):
+                # The frames read the tracked grasp of a hand-written agent (GraspAgent.last_g_cur).
+                raise ValueError(f"agent {name!r} is neither a hand-written grasp agent nor a policy on one")
         bad = {k: v for k, v in self.episodes.items() if k not in self.seed_base or int(v) < 0}
         if bad:
             raise ValueError(f"episodes must map {tuple(self.seed_base)} to counts >= 0, got {bad}")
+
+    def agent_for(self, seed: int) -> str:
+        """The agent that drives episode ``seed``: ``agents[seed % len(agents)]``."""
+        return self.agents[int(seed) % len(self.agents)]
 
 
 def _ou_step(x: np.ndarray, rng, sigma: float, tau: float, dt: float) -> np.ndarray:
@@ -100,17 +109,30 @@ def _pose9_or_nan(T) -> np.ndarray:
     return matrix_to_pose9(T) if all_finite(T) else np.full(9, np.nan)
 
 
+def _driving_agent(name: str, cfg: CollectConfig):
+    """Agent ``name`` and the hand-written agent whose tracked grasp the frames read: itself,
+    or a policy's base agent."""
+    from dynamoma.agents import AGENTS, GraspAgent, make_agent
+
+    if issubclass(AGENTS[name.partition("@")[0]], GraspAgent):
+        agent = make_agent(name, horizon=cfg.horizon, dt=cfg.dt)
+        return agent, agent
+    agent = make_agent(name)  # a policy: its base agent comes with its weights
+    return agent, agent.base
+
+
 def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
-    """Run one noisy-``cfg.agent`` episode on ``env`` (a ``DommEnv``) and return its frames.
+    """Run one noisy episode of ``cfg.agent_for(seed)`` on ``env`` (a ``DommEnv``) and
+    return its frames.
 
     The inputs of a frame are what the ``dynamoma`` agent feeds its predictor: the
     agent's tracked grasp ``g_cur``, the observed object pose (the last sighting while the
     object is not seen, NaN before the first one) and the wrist-camera pose; only the
     target reads the simulator's motion."""
-    from dynamoma.agents import agent_info, make_agent
+    from dynamoma.agents import agent_info
 
     rng = np.random.default_rng([cfg.seed, seed, 7])
-    agent = make_agent(cfg.agent, horizon=cfg.horizon, dt=cfg.dt)
+    agent, tracked = _driving_agent(cfg.agent_for(seed), cfg)
     obs, info = env.reset(seed=int(seed))
     agent.reset()
     hover = rng.random() < cfg.hover_prob
@@ -124,7 +146,7 @@ def collect_episode(env, cfg: CollectConfig, seed: int) -> dict:
     k = 0
     while True:
         a = agent.act(obs, agent_info(agent, info))
-        g = agent.last_g_cur  # the grasp the agent tracks (None while it searches)
+        g = tracked.last_g_cur  # the grasp the agent tracks (None while it searches)
         t = float(obs["time"][0])
         buf_t.append(t)
         buf_g.append(np.full(9, np.nan) if g is None else np.asarray(g, float))
@@ -266,6 +288,11 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
              for split in order for i in range(cfg.episodes[split]) for setting in cfg.settings]
     jobs = [EpisodeJob(k, split, setting, seed, cfg) for k, (split, setting, seed) in enumerate(specs)]
     executor = make_backend(backend, workers, address)  # a bad backend is refused before anything is written
+    for name in dict.fromkeys(cfg.agents):  # a missing checkpoint fails here, not in every episode
+        try:
+            _driving_agent(name, cfg)
+        except (OSError, RuntimeError) as exc:
+            raise ValueError(f"agent {name!r} cannot be built: {exc}") from exc
     config_file = out_dir / "episodes" / "config.json"
     config = json.loads(json.dumps(asdict(cfg)))  # as it reads back (tuples become lists)
     if config_file.exists():

@@ -123,11 +123,13 @@ def test_collect_refuses_bad_configs():
     with pytest.raises(ValueError, match="unknown settings"):
         CollectConfig(settings=("frontal", "sideways"))
     with pytest.raises(ValueError, match="ground truth"):
-        CollectConfig(agent="oracle")
+        CollectConfig(agents=("kf", "oracle"))
     with pytest.raises(ValueError, match="unknown agent"):
-        CollectConfig(agent="kff")
-    with pytest.raises(ValueError, match="not a hand-written grasp agent"):
-        CollectConfig(agent="dynamoma-rl-kf")
+        CollectConfig(agents=("kff",))
+    with pytest.raises(ValueError, match="tuple of agent names"):
+        CollectConfig(agents="kf")
+    with pytest.raises(ValueError, match="tuple of agent names"):
+        CollectConfig(agents=())
     with pytest.raises(ValueError, match="grasp_source"):
         CollectConfig(grasp_source="lidar")
 
@@ -152,3 +154,26 @@ def test_sigterm_stops_a_collection_with_its_finished_episodes_kept(monkeypatch,
     assert signal.getsignal(signal.SIGTERM) == before
     kept = sorted(p.name for p in (tmp_path / "episodes" / "train").iterdir())
     assert kept == ["frontal-100000.npz", "frontal-100001.npz"] and not (tmp_path / "train.npz").exists()
+
+
+def test_a_mix_of_agents_drives_the_episodes_by_seed(tmp_path):
+    """Episode seed s is driven by agents[s % n]: in a kf / RL-policy mix, the kf episodes
+    are those of a kf-only collection, frame for frame, and the policy's differ; a policy
+    whose weights are missing is refused before any episode."""
+    one = dict(settings=("frontal",), episodes={"train": 2, "val": 0, "test": 0}, episode_steps=80,
+               grasp_source="annotations", frame_every=10, train_objects=("055_baseball",))
+    mix = CollectConfig(**one, agents=("kf", "dynamoma-rl-kf"))
+    assert [mix.agent_for(s) for s in (100000, 100001, 100002)] == ["kf", "dynamoma-rl-kf", "kf"]
+    a = load_split(collect(tmp_path / "kf", CollectConfig(**one), progress=False) and tmp_path / "kf" / "train.npz")
+    b = load_split(collect(tmp_path / "mix", mix, progress=False) and tmp_path / "mix" / "train.npz")
+    assert b.meta["config"]["agents"] == ["kf", "dynamoma-rl-kf"]
+    for data in (a, b):
+        assert sorted(set(data.seed)) == [100000, 100001]
+    kf_a, kf_b = a.subset(a.seed == 100000), b.subset(b.seed == 100000)
+    for k in ("times", "grasps", "object_poses", "camera_poses", "candidates", "target", "step"):
+        np.testing.assert_array_equal(getattr(kf_a, k), getattr(kf_b, k), err_msg=k)
+    rl_a, rl_b = a.subset(a.seed == 100001), b.subset(b.seed == 100001)
+    assert len(rl_b) > 0 and not (len(rl_a) == len(rl_b) and np.array_equal(rl_a.camera_poses, rl_b.camera_poses))
+    with pytest.raises(ValueError, match="cannot be built"):
+        collect(tmp_path / "bad", CollectConfig(**one, agents=("dynamoma-rl@" + str(tmp_path / "none.pt"),)),
+                progress=False)
