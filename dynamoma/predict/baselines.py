@@ -168,6 +168,25 @@ def fit_object_twist(trel: np.ndarray, objects: np.ndarray, window: float):
     return c0, v, w
 
 
+def fresh_sightings(trel: np.ndarray, objects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of an observed object-pose history (times ``trel``, poses ``objects`` N x 4
+    x 4, newest last) that are sightings: a pose equal to the one before it is the
+    observation's copy of the last sighting while the object is not seen (or a sample
+    resampled twice), and is dropped. Returns the kept ``(trel, objects)``."""
+    keep = np.ones(len(objects), bool)
+    keep[1:] = np.any(objects[1:] != objects[:-1], axis=(1, 2))
+    return trel[keep], objects[keep]
+
+
+def fit_sighted_twist(trel: np.ndarray, objects: np.ndarray, window: float):
+    """:func:`fit_object_twist` on the :func:`fresh_sightings` within ``window`` s of the
+    newest one, so that an object not seen for a while keeps the velocity it was last seen
+    with (the rows since are copies of its last sighting, which would pull the fitted
+    velocity to zero); ``c0`` is then the centre at that sighting."""
+    t, o = fresh_sightings(trel, objects)
+    return fit_object_twist(t - t[-1], o, window)
+
+
 def carry_along_twist(fit, point: np.ndarray, horizon: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Displacements (horizon x 3, m) of a world ``point`` moving rigidly with an object of
     constant twist ``fit = (c0, v, w)`` (:func:`fit_object_twist`) at ``j dt`` s, j = 1..horizon,
@@ -189,12 +208,17 @@ class ObjectTwistExtrapolation:
     object's fitted linear velocity only and keeps its rotation (the ``velocity``
     baseline). An angular rate fitted to rotations a few degrees noisy over a few tenths of
     a second is mostly noise, and the grasp's lever arm about the object's centre turns it
-    into position error (docs/predict.md)."""
+    into position error (docs/predict.md).
+
+    ``sighted = True`` fits on the sightings within ``window`` s of the newest one
+    (:func:`fit_sighted_twist`) instead of on the last ``window`` s of rows: an object out
+    of view keeps moving at the velocity it was last seen with."""
 
     horizon: int = 8
     dt: float = 0.1
     window: float = 0.4
     spin: bool = True
+    sighted: bool = False
 
     def predict(self, history: History) -> Prediction:
         _check(history)
@@ -204,7 +228,8 @@ class ObjectTwistExtrapolation:
         if len(objs) != len(history.times) or not np.all(np.isfinite(objs)):
             raise ValueError("object_poses must be finite, one per history time")
         g = history.grasps[-1]
-        fit = fit_object_twist(history.times - history.times[-1], objs, self.window)
+        fit = (fit_sighted_twist if self.sighted else fit_object_twist)(history.times - history.times[-1], objs,
+                                                                        self.window)
         R_now = r6_to_matrix(g[3:])
         if fit is None:
             return _single(rollout_constant_velocity(g[:3], np.zeros(3), R_now, np.zeros(3), self.horizon, self.dt))

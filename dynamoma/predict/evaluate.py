@@ -3,8 +3,9 @@
 On a data split (default: the held-out test split) and for every predictor (linear
 extrapolation and the Kalman filter on ``g_cur``, the object-twist extrapolation, i.e. the
 learned predictor's motion prior alone, with (``twist``) and without (``velocity``) the
-fitted angular velocity, and each learned checkpoint given), per setting and over all
-frames:
+fitted angular velocity, and ``sighted``, the velocity fitted on the object's last
+sightings, which an object out of view keeps; and each learned checkpoint given), per
+setting and over all frames:
 
 * ``ade_cm`` / ``fde_cm``: mean / final position error of the selected mode (cm);
 * ``rot_ade_deg`` / ``rot_fde_deg``: the same for rotation, with the 180-degree symmetric
@@ -195,6 +196,8 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     preds["twist"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=windows[0] if windows else 0.4)
     # The object's fitted velocity alone; window by val ADE (0.2: 7.02, 0.3: 6.95, 0.4: 7.08 cm).
     preds["velocity"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=0.3, spin=False)
+    # The same on the sightings within 0.25 s of the newest one (val: 0.15 7.01, 0.2 6.64, 0.25 6.61, 0.3 6.67 cm).
+    preds["sighted"] = ObjectTwistExtrapolation(horizon=T, dt=dt, window=0.25, spin=False, sighted=True)
     for p, lp in zip(paths, learned):
         if lp.horizon != T or abs(lp.dt - dt) > 1e-9:
             raise ValueError(f"{p}: predicts {lp.horizon} x {lp.dt} s, the data has {T} x {dt} s")
@@ -262,38 +265,37 @@ def _other_selections(trajs, confs: np.ndarray, d: SequenceData) -> dict[str, np
 
 
 #: Settings where the learned predictor must beat every model-based one by GOAL_GAIN, and
-#: those where it must be no worse than the motion prior alone (``twist``).
+#: those where it must be no worse than the motion prior alone (``twist`` and its variants).
 GOAL_MOTION = ("curved", "speed_change", "reversal", "handover_easy", "handover_hard")
 GOAL_PAPER = ("frontal", "lateral", "chasing")
 GOAL_GAIN = 0.25
+#: The motion prior alone, in each of its forms.
+PRIOR_ALONE = ("twist", "velocity", "sighted")
 #: The model-based predictors a learned one is measured against.
-MODEL_BASED = ("lin", "kf", "twist", "velocity")
+MODEL_BASED = ("lin", "kf") + PRIOR_ALONE
 
 
 def goal_check(results: dict, name: str = "dynamoma") -> dict:
-    """Per setting, the ADE of ``name`` against the best model-based predictor (lin, kf,
-    twist, velocity): on :data:`GOAL_MOTION` at least :data:`GOAL_GAIN` lower, on
-    :data:`GOAL_PAPER` no higher than the motion prior alone (the better of twist and
-    velocity); and its switch rate over all frames at most
+    """Per setting, the ADE of ``name`` against the best model-based predictor
+    (:data:`MODEL_BASED`): on :data:`GOAL_MOTION` at least :data:`GOAL_GAIN` lower, on
+    :data:`GOAL_PAPER` no higher than the motion prior alone (the best of
+    :data:`PRIOR_ALONE`); and its switch rate over all frames at most
     :data:`~dynamoma.predict.selection.MAX_SWITCH_RATE`. Empty without ``name``."""
     preds = results["predictors"]
     if name not in preds:
         return {}
     out = {}
     for s in GOAL_MOTION + GOAL_PAPER:
-        if s not in preds[name]:
+        refs = MODEL_BASED if s in GOAL_MOTION else PRIOR_ALONE
+        run = [n for n in refs if s in preds.get(n, {})]  # a result file may lack a baseline
+        if s not in preds[name] or not run:
             continue
         ade = preds[name][s]["ade_cm"]
-        if s in GOAL_MOTION:
-            ref_name = min(MODEL_BASED, key=lambda n: preds[n][s]["ade_cm"])
-            ref = preds[ref_name][s]["ade_cm"]
-            out[s] = {"ade_cm": ade, "reference": ref_name, "reference_ade_cm": ref, "gain": 1 - ade / ref,
-                      "met": bool(ade <= (1 - GOAL_GAIN) * ref)}
-        else:
-            ref_name = min(("twist", "velocity"), key=lambda n: preds[n][s]["ade_cm"])
-            ref = preds[ref_name][s]["ade_cm"]
-            out[s] = {"ade_cm": ade, "reference": ref_name, "reference_ade_cm": ref, "gain": 1 - ade / ref,
-                      "met": bool(ade <= ref)}
+        ref_name = min(run, key=lambda n: preds[n][s]["ade_cm"])
+        ref = preds[ref_name][s]["ade_cm"]
+        bound = (1 - GOAL_GAIN) * ref if s in GOAL_MOTION else ref
+        out[s] = {"ade_cm": ade, "reference": ref_name, "reference_ade_cm": ref, "gain": 1 - ade / ref,
+                  "met": bool(ade <= bound)}
     sw = preds[name]["all"]["switch_rate"]
     out["switch_rate"] = {"value": sw, "max": MAX_SWITCH_RATE, "met": bool(sw <= MAX_SWITCH_RATE)}
     return out

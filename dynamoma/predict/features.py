@@ -22,7 +22,9 @@ constant twist estimated from the observed object poses of the last ``prior_wind
 the rotation vectors relative to the newest rotation): ``b_j = R_F^T (v tau + (exp(w tau)
 - I) r)`` with ``tau = j dt`` and ``r`` the grasp position relative to the fitted object
 centre; for ``"object_velocity"``, the same fit's linear velocity alone, ``b_j = R_F^T v
-tau`` (the fitted angular rate, mostly noise over so short a window, left out). The
+tau`` (the fitted angular rate, mostly noise over so short a window, left out);
+``prior_sighted`` fits either on the sightings within ``prior_window`` s of the newest one,
+so that an object out of view keeps its last seen velocity. The
 network then predicts what the constant-velocity model misses (curvature, deceleration,
 sway); anchors are clustered in the same residual space.
 
@@ -51,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dynamoma.kinematics.rotations import align_grasp_flip, matrix_to_r6, r6_to_matrix
-from dynamoma.predict.baselines import carry_along_twist, fit_object_twist
+from dynamoma.predict.baselines import carry_along_twist, fit_object_twist, fit_sighted_twist
 from dynamoma.predict.interface import History, as_transforms
 
 __all__ = ["FeatureConfig", "Frame", "Features", "encode_history", "world_to_frame", "frame_to_world", "stack_features"]
@@ -72,6 +74,7 @@ class FeatureConfig:
     max_candidates: int = 16
     prior: str = "none"  # "none" | "object_cv" | "object_velocity" (module docstring)
     prior_window: float = 0.4  # s of object-pose history the prior is fitted on
+    prior_sighted: bool = False  # fit on the sightings within prior_window s of the newest one
 
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
@@ -120,8 +123,10 @@ def object_cv_prior(trel: np.ndarray, objects: np.ndarray, grasp_pos: np.ndarray
     object under its constant twist fitted to the last ``cfg.prior_window`` s of
     ``objects`` (N x 4 x 4 observed poses at times ``trel`` <= 0 s, newest last; see
     :func:`~dynamoma.predict.baselines.fit_object_twist`); with ``cfg.prior =
-    "object_velocity"`` under its fitted linear velocity alone. Too few samples give zero."""
-    fit = fit_object_twist(trel, objects, cfg.prior_window)
+    "object_velocity"`` under its fitted linear velocity alone; with ``cfg.prior_sighted``
+    fitted to the sightings within ``cfg.prior_window`` s of the newest one instead
+    (:func:`~dynamoma.predict.baselines.fit_sighted_twist`). Too few samples give zero."""
+    fit = (fit_sighted_twist if cfg.prior_sighted else fit_object_twist)(trel, objects, cfg.prior_window)
     if fit is None:
         return np.zeros((cfg.horizon, 3))
     if cfg.prior == "object_velocity":

@@ -68,6 +68,7 @@ class TrainConfig:
     patience: int = 0  # stop after this many validations without a better val ADE (0: off)
     prior: str = "none"  # motion prior of the trajectory representation: "none" | "object_cv" | "object_velocity"
     prior_window: float = 0.4  # s
+    prior_sighted: bool = False  # fit the prior on the sightings within prior_window s of the newest one
     trunc_steps: int = 50
     infer_steps: int = 2
     vanilla_steps: int = 10
@@ -156,12 +157,13 @@ def prepare(data: SequenceData, fcfg: FeatureConfig) -> tuple[dict[str, np.ndarr
     return stack_features(feats), np.asarray(targets, np.float32)
 
 
-def feature_config_of(data: SequenceData, prior: str = "none", prior_window: float = 0.4) -> FeatureConfig:
+def feature_config_of(data: SequenceData, prior: str = "none", prior_window: float = 0.4,
+                      prior_sighted: bool = False) -> FeatureConfig:
     """The feature layout of ``data`` (horizon, history grid, candidates) with a motion prior."""
     c = data.meta["config"]
     return FeatureConfig(horizon=c["horizon"], dt=c["dt"], history_len=c["history_len"],
                          history_dt=c["history_dt"], max_candidates=c["max_candidates"], prior=prior,
-                         prior_window=prior_window)
+                         prior_window=prior_window, prior_sighted=prior_sighted)
 
 
 def build_core(cfg: TrainConfig, fcfg: FeatureConfig, normalizer: RangeNormalizer, anchors: np.ndarray | None) -> PredictorCore:
@@ -231,7 +233,7 @@ def train(cfg: TrainConfig) -> dict:
         torch.set_num_threads(cfg.threads)
     data_dir = Path(cfg.data)
     tr, va = load_split(data_dir / "train.npz"), load_split(data_dir / "val.npz")
-    fcfg = feature_config_of(tr, cfg.prior, cfg.prior_window)
+    fcfg = feature_config_of(tr, cfg.prior, cfg.prior_window, cfg.prior_sighted)
     t0 = time.perf_counter()
     ctx_tr, y_tr = prepare(tr, fcfg)
     ctx_va, y_va = prepare(va, fcfg)

@@ -134,3 +134,29 @@ def test_the_velocity_baseline_leaves_the_objects_spin_out():
                     object_poses=np.array([np.r_[T[:3, 3], matrix_to_r6(o[-1, :3, :3])] for T in o]))
     np.testing.assert_allclose(ObjectTwistExtrapolation(window=0.3, spin=False).predict(still).best,
                                ObjectTwistExtrapolation(window=0.3).predict(still).best, atol=1e-9)
+
+
+def test_the_sighted_velocity_keeps_what_was_last_seen():
+    """``sighted=True``: the rows that repeat the last sighting (the object out of view) are
+    dropped and the velocity is fitted on the sightings before them, so an object that
+    left the view 0.3 s ago keeps moving at its velocity; the 0.3 s of rows alone see it
+    stand still. With every row a sighting the two are the same."""
+    from dynamoma.predict.baselines import ObjectTwistExtrapolation, fresh_sightings
+
+    v = np.array([0.4, -0.2, 0.05])
+    t = np.arange(40) * 0.02 - 0.78
+    seen = t <= -0.3  # out of view for the last 0.3 s: the observation repeats its last pose
+    p = np.where(seen[:, None], t[:, None], t[seen][-1]) * v + np.array([1.0, 0.5, 0.8])
+    r6 = np.tile(matrix_to_r6(so3_exp([0.1, 0.2, 0.3])), (len(t), 1))
+    h = History(times=t, grasps=np.c_[p + [0.0, 0.03, 0.0], r6], object_poses=np.c_[p, r6])
+    assert len(fresh_sightings(t, as_transforms(h.object_poses))[0]) == seen.sum()
+    steps = 0.1 * np.arange(1, 9)[:, None]
+    sighted = ObjectTwistExtrapolation(horizon=8, dt=0.1, window=0.25, spin=False, sighted=True).predict(h).best
+    np.testing.assert_allclose(sighted[:, :3], h.grasps[-1, :3] + v * steps, atol=1e-9)
+    rows = ObjectTwistExtrapolation(horizon=8, dt=0.1, window=0.25, spin=False).predict(h).best
+    np.testing.assert_allclose(rows[:, :3], np.broadcast_to(h.grasps[-1, :3], (8, 3)), atol=1e-12)
+    fresh = History(times=t, grasps=np.c_[t[:, None] * v, r6], object_poses=np.c_[t[:, None] * v + 0.1, r6])
+    for spin in (False, True):
+        np.testing.assert_array_equal(
+            ObjectTwistExtrapolation(window=0.25, spin=spin, sighted=True).predict(fresh).best,
+            ObjectTwistExtrapolation(window=0.25, spin=spin).predict(fresh).best)

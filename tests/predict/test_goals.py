@@ -30,4 +30,9 @@ def test_goal_check_compares_each_setting_with_its_reference():
     g = goal_check({"predictors": preds})
     assert g["curved"]["reference"] == "velocity" and not g["curved"]["met"]  # 5.2 > 4.5
     assert g["frontal"]["reference"] == "velocity" and not g["frontal"]["met"]
+    # So does the velocity fitted on the last sightings, the best of them here.
+    preds["sighted"] = {"curved": _row(5.0), "frontal": _row(3.5)}
+    g = goal_check({"predictors": preds})
+    assert g["curved"]["reference"] == g["frontal"]["reference"] == "sighted"
+    assert g["curved"]["reference_ade_cm"] == 5.0 and not g["curved"]["met"]
     assert goal_check({"predictors": {"lin": {}}}) == {}

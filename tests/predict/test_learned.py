@@ -1,5 +1,7 @@
 """The learned predictors: schedule, anchors, loss, learning, predictor behaviour, checkpoints."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -193,6 +195,17 @@ def test_object_cv_prior_is_exact_for_a_constant_twist():
     v = (o[-1, :3, 3] - o[0, :3, 3]) / (h.times[-1] - h.times[0])
     np.testing.assert_allclose(fv.frame.prior, (v * 0.1 * np.arange(1, 9)[:, None]) @ fv.frame.R, atol=1e-9)
     assert np.abs(fv.frame.prior - f.frame.prior).max() > 1e-4  # the twist's arc is not in it
+    # prior_sighted: the same where every row is a sighting; where the newest rows repeat the
+    # last sighting (out of view), the velocity it was seen with instead of a stop.
+    sighted = FeatureConfig(prior="object_velocity", prior_window=0.3, prior_sighted=True)
+    np.testing.assert_array_equal(encode_history(h, sighted).frame.prior, fv.frame.prior)
+    o_stale = o.copy()
+    o_stale[6:] = o[5]  # the last six rows (0.2 s) copy the sighting at t = 0.2 s
+    stale = dataclasses.replace(h, object_poses=o_stale)
+    rows = encode_history(stale, FeatureConfig(prior="object_velocity", prior_window=0.1))
+    seen = encode_history(stale, dataclasses.replace(sighted, prior_window=0.1))
+    np.testing.assert_allclose(rows.frame.prior, 0.0, atol=1e-12)
+    np.testing.assert_allclose(seen.frame.prior, fv.frame.prior, atol=1e-6)
     with pytest.raises(ValueError, match=r"\(\.\.\., 8, 9\)"):
         world_to_frame(target[:5], f.frame)
 
