@@ -257,3 +257,29 @@ def test_step_info_is_reproducible_and_the_timings_are_an_attribute():
     assert env.controller_info.step_time > 0 and env.controller_info.status == last["controller"]["status"]
     assert last["motion"] == env.motion  # the oracle's privileged future, comparable by value
     env.close()
+
+
+def test_evaluator_splits_the_error_by_whether_the_object_is_in_view(tmp_path):
+    """A frame whose newest history rows repeat an older object pose is one with the object
+    out of view since that sighting: ``sighting_age`` says how long, and every row of the
+    evaluation has the ADE in view and out of view beside the share of frames out of view."""
+    from dynamoma.predict.data import load_split, save_split
+    from dynamoma.predict.evaluate import main as evaluate
+    from dynamoma.predict.evaluate import sighting_age
+
+    path, d = _moving_split(tmp_path)
+    objects = d.object_poses.copy()
+    objects[1, -3:] = objects[1, -4]  # out of view for the last 3 rows: 0.12 s
+    objects[2, -9:] = objects[2, -10]  # and for 9 rows: 0.36 s
+    arrays = {k: getattr(d, k) for k in ("times", "grasps", "camera_poses", "candidates", "candidates_mask", "target",
+                                         "episode", "step", "setting", "object", "seed")}
+    path = save_split(tmp_path / "stale.npz", {**arrays, "object_poses": objects}, d.meta)
+    np.testing.assert_allclose(sighting_age(load_split(path)), [0.0, 0.12, 0.36], atol=1e-6)
+    ck = _checkpoint(tmp_path / "p.pt", meta={"data_meta": {"collect_config": _collect_config()}})
+    out = tmp_path / "eval.json"
+    assert evaluate(str(path), checkpoints=[str(ck)], json_path=str(out), latency_calls=0) == 0
+    preds = json.loads(out.read_text())["predictors"]
+    for name in ("velocity", "sighted", "dynamoma"):
+        row = preds[name]["all"]
+        assert row["unseen_share"] == pytest.approx(1 / 3)
+        assert np.isfinite(row["ade_seen_cm"]) and np.isfinite(row["ade_unseen_cm"])

@@ -169,12 +169,12 @@ def fit_object_twist(trel: np.ndarray, objects: np.ndarray, window: float):
 
 
 def fresh_sightings(trel: np.ndarray, objects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The rows of an observed object-pose history (times ``trel``, poses ``objects`` N x 4
-    x 4, newest last) that are sightings: a pose equal to the one before it is the
+    """The rows of an observed object-pose history (times ``trel``, poses ``objects``: N x 4
+    x 4 or N x 9, newest last) that are sightings: a pose equal to the one before it is the
     observation's copy of the last sighting while the object is not seen (or a sample
     resampled twice), and is dropped. Returns the kept ``(trel, objects)``."""
     keep = np.ones(len(objects), bool)
-    keep[1:] = np.any(objects[1:] != objects[:-1], axis=(1, 2))
+    keep[1:] = np.any(objects[1:] != objects[:-1], axis=tuple(range(1, objects.ndim)))
     return trel[keep], objects[keep]
 
 

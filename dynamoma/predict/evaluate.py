@@ -19,6 +19,9 @@ setting and over all frames:
   mode index changes between those frames;
 * ``anchor_entropy_bits`` (and ``_norm``: divided by log2 K): entropy of the selected
   mode's histogram;
+* ``ade_seen_cm`` / ``ade_unseen_cm`` and ``unseen_share``: the ADE over the frames whose
+  newest history row is a sighting of the object, and over those in which it has been
+  out of view for more than :data:`UNSEEN_AFTER` s (their share of the frames);
 * ``latency_ms`` (median wall time of one batch-1 ``predict`` call, features included, on
   histories of 4x4 poses as an agent passes them) and
   ``latency_cpu_ms`` (its median CPU time, robust to a busy machine); ``parameters``. A
@@ -48,7 +51,8 @@ from pathlib import Path
 import numpy as np
 
 from dynamoma.kinematics.rotations import grasp_rotation_distance, r6_to_matrix
-from dynamoma.predict.baselines import KalmanFilterPredictor, LinearExtrapolation, ObjectTwistExtrapolation
+from dynamoma.predict.baselines import (KalmanFilterPredictor, LinearExtrapolation, ObjectTwistExtrapolation,
+                                        fresh_sightings)
 from dynamoma.predict.data import SequenceData, load_split
 from dynamoma.predict.interface import as_transforms
 from dynamoma.predict.selection import (MAX_SWITCH_RATE, RISK_KEEP_RATIO, previous_frames, risk_selection,
@@ -106,8 +110,25 @@ def _consistency_pairs(data: SequenceData, dt: float) -> tuple[np.ndarray, np.nd
     return np.asarray(a, int), np.asarray(b, int), shift
 
 
-def evaluate_predictions(trajs, sel, data: SequenceData, dt: float, mask: np.ndarray | None = None) -> dict:
-    """Metrics of predictions over the frames in ``mask`` (all by default)."""
+#: A frame whose object has been out of view for longer than this (s) counts as unseen.
+UNSEEN_AFTER = 0.3
+
+
+def sighting_age(data: SequenceData) -> np.ndarray:
+    """For each frame, the time (s) since the newest sighting of the object in its history
+    (0: seen in the frame's newest row; :func:`~dynamoma.predict.baselines.fresh_sightings`)."""
+    age = np.full(len(data), np.inf)
+    for i in range(len(data)):
+        h = data.history(i, drop_missing=True)
+        if len(h.times):
+            age[i] = h.times[-1] - fresh_sightings(h.times, h.object_poses)[0][-1]
+    return age
+
+
+def evaluate_predictions(trajs, sel, data: SequenceData, dt: float, mask: np.ndarray | None = None,
+                         age: np.ndarray | None = None) -> dict:
+    """Metrics of predictions over the frames in ``mask`` (all by default); with ``age``
+    (:func:`sighting_age`) also the ADE with the object in view and out of view."""
     n = len(data)
     mask = np.ones(n, bool) if mask is None else mask
     idx = np.flatnonzero(mask)
@@ -133,7 +154,15 @@ def evaluate_predictions(trajs, sel, data: SequenceData, dt: float, mask: np.nda
     hist = np.bincount(sel[idx], minlength=K).astype(float)
     p = hist / max(hist.sum(), 1)
     ent = float(-(p[p > 0] * np.log2(p[p > 0])).sum())
+    by_view = {}
+    if age is not None and len(idx):
+        a_idx, ade = age[idx], pe.mean(axis=1)
+        seen, unseen = a_idx <= 1e-9, a_idx > UNSEEN_AFTER
+        by_view = {"ade_seen_cm": 100 * float(ade[seen].mean()) if seen.any() else float("nan"),
+                   "ade_unseen_cm": 100 * float(ade[unseen].mean()) if unseen.any() else float("nan"),
+                   "unseen_share": float(unseen.mean())}
     return {
+        **by_view,
         "frames": int(len(idx)),
         "ade_cm": 100 * float(pe.mean()), "fde_cm": 100 * float(pe[:, -1].mean()),
         "rot_ade_deg": float(re.mean()), "rot_fde_deg": float(re[:, -1].mean()),
@@ -208,12 +237,13 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
         preds[name] = lp
     settings = d.settings
     results: dict = {"data": str(data), "frames": len(d), "miss_threshold_m": MISS_THRESHOLD_M, "predictors": {}}
+    age = sighting_age(d)
     outputs = {}
     for name, pr in preds.items():
         learned = hasattr(pr, "predict_batch")
         trajs, sel, confs = run_predictor(pr, d)
         outputs[name] = (trajs, sel)
-        r = _by_setting(trajs, sel, d, dt)
+        r = _by_setting(trajs, sel, d, dt, age)
         multi = learned and trajs and trajs[0].shape[0] > 1
         if multi:
             r["keep_ratio"], r["temperature"], r["selection"] = float(pr.keep_ratio), float(pr.temperature), pr.selection
@@ -232,7 +262,7 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
         if multi:  # the same trajectories under the other selection rules
             for rule, alt in _other_selections(trajs, confs, d).items():
                 results["predictors"][f"{name}:{rule}"] = {
-                    **_by_setting(trajs, alt, d, dt), "selection_of": name,
+                    **_by_setting(trajs, alt, d, dt, age), "selection_of": name,
                     **{k: r[k] for k in ("latency_ms", "latency_cpu_ms", "parameters", "num_modes")}}
     results["goals"] = goal_check(results)
     print(format_table(results, settings))
@@ -244,13 +274,13 @@ def main(data: str, checkpoints: list[str] | None = None, json_path: str | None 
     return 0
 
 
-def _by_setting(trajs, sel, d: SequenceData, dt: float) -> dict:
+def _by_setting(trajs, sel, d: SequenceData, dt: float, age: np.ndarray | None = None) -> dict:
     """:func:`evaluate_predictions` over all frames (``"all"``) and per setting."""
-    r = {"all": evaluate_predictions(trajs, sel, d, dt)}
+    r = {"all": evaluate_predictions(trajs, sel, d, dt, age=age)}
     for si, s in enumerate(d.settings):
         m = d.setting == si
         if m.any():
-            r[s] = evaluate_predictions(trajs, sel, d, dt, m)
+            r[s] = evaluate_predictions(trajs, sel, d, dt, m, age=age)
     return r
 
 
@@ -314,6 +344,20 @@ def format_table(results: dict, settings: list[str]) -> str:
                          f"{m['min_ade_cm']:8.2f}{m['miss_rate']:6.2f}{m['consistency_cm']:8.2f}{m['switch_rate']:7.2f}"
                          f"{m['anchor_entropy_norm']:7.2f}")
     lines.append("")
+    view = [n for n in names if "ade_seen_cm" in results["predictors"][n].get("all", {})]
+    if view:
+        lines.append(f"ADE cm with the object in view / out of view > {UNSEEN_AFTER} s (share of the frames out of view)")
+        lines.append(f"{'predictor':<21s}" + "".join(f"{s:>15s}" for s in [*settings, "all"]))
+        for n in view:
+            cells = []
+            for s in [*settings, "all"]:
+                m = results["predictors"][n].get(s)
+                cells.append(f"{m['ade_seen_cm']:6.2f} /{m['ade_unseen_cm']:6.2f}" if m else "")
+            lines.append(f"{n:<21s}" + "".join(f"{c:>15s}" for c in cells))
+        shares = results["predictors"][view[0]]
+        lines.append(f"{'(out of view)':<21s}" + "".join(
+            f"{100 * shares[s]['unseen_share']:>14.0f}%" if s in shares else f"{'':>15s}" for s in [*settings, "all"]))
+        lines.append("")
     goals = results.get("goals", {})
     for s, g in goals.items():
         if s == "switch_rate":
