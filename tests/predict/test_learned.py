@@ -430,15 +430,17 @@ def test_the_default_backend_comes_from_the_environment(predictors, monkeypatch)
         type(pred)(pred.core, pred.features)
 
 
-def test_the_committed_velocity_prior_candidate_loads_and_predicts():
-    """The candidate checkpoint of models/predictor/candidates/velocity_prior (not the
-    default): its motion prior is the object's fitted velocity, and it predicts 20 finite
-    modes from a history."""
+@pytest.mark.parametrize("name, sighted, keep", [("velocity_prior", False, 0.2), ("sighted_mix", True, 0.4)])
+def test_the_committed_candidates_load_and_predict(name, sighted, keep):
+    """The candidate checkpoints of models/predictor/candidates (not the default): their
+    motion prior is the object's fitted velocity (on the last rows, or on the sightings),
+    and they predict 20 finite modes from a history."""
     from pathlib import Path
 
-    path = Path(__file__).parents[2] / "models/predictor/candidates/velocity_prior/predictor.pt"
+    path = Path(__file__).parents[2] / f"models/predictor/candidates/{name}/predictor.pt"
     pred = load_predictor(path, backend="eager")
-    assert pred.features.prior == "object_velocity" and pred.keep_ratio == pytest.approx(0.2)
+    assert pred.features.prior == "object_velocity" and pred.features.prior_sighted is sighted
+    assert pred.keep_ratio == pytest.approx(keep)
     h, _ = synthetic_sample(np.random.default_rng(0))
     p = pred.predict(h)
     assert p.trajectories.shape == (20, 8, 9) and np.isfinite(p.trajectories).all()
