@@ -22,9 +22,9 @@ constant twist estimated from the observed object poses of the last ``prior_wind
 the rotation vectors relative to the newest rotation): ``b_j = R_F^T (v tau + (exp(w tau)
 - I) r)`` with ``tau = j dt`` and ``r`` the grasp position relative to the fitted object
 centre; for ``"object_velocity"``, the same fit's linear velocity alone, ``b_j = R_F^T v
-tau`` (the fitted angular rate, mostly noise over so short a window, left out);
-``prior_sighted`` fits either on the sightings within ``prior_window`` s of the newest one,
-so that an object out of view keeps its last seen velocity. The
+tau`` (the fitted angular rate, mostly noise over so short a window, left out). With
+``prior_sighted`` either fit takes the sightings within ``prior_window`` s of the newest
+one instead, so that an object out of view keeps its last seen velocity. The
 network then predicts what the constant-velocity model misses (curvature, deceleration,
 sway); anchors are clustered in the same residual space.
 

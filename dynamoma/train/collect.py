@@ -2,10 +2,10 @@
 (``dynamoma collect``; the format is :mod:`dynamoma.predict.data`).
 
 Episodes of the given settings (default: all eight) are driven by the ``kf`` controller
-(``agents``: any non-privileged hand-written agent, or a policy on one such as ``dynamoma-rl``;
-``NAME@WEIGHTS`` for other weights; with several, episode seed ``s`` is driven by
-``agents[s % len(agents)]``) in camera mode
-(``grasp_source``) with smooth action noise (an Ornstein-Uhlenbeck offset of ``noise_pos`` m / ``noise_rot_deg`` deg on the tcp
+(``agents``: any non-privileged hand-written agent, or a policy on one such as
+``dynamoma-rl``; ``NAME@WEIGHTS`` for other weights; with several, episode seed ``s`` is
+driven by ``agents[s % len(agents)]``) in camera mode (``grasp_source``) with smooth
+action noise (an Ornstein-Uhlenbeck offset of ``noise_pos`` m / ``noise_rot_deg`` deg on the tcp
 target, time constant ``noise_tau`` s), so the robot and the wrist camera move the way a
 grasping robot does; in a fraction ``hover_prob`` of the episodes the close is suppressed
 so the robot keeps tracking the object at close range until the episode ends.
@@ -287,12 +287,12 @@ def collect(out_dir: str | Path, cfg: CollectConfig = CollectConfig(), workers: 
     specs = [(split, setting, cfg.seed_base[split] + i)
              for split in order for i in range(cfg.episodes[split]) for setting in cfg.settings]
     jobs = [EpisodeJob(k, split, setting, seed, cfg) for k, (split, setting, seed) in enumerate(specs)]
-    executor = make_backend(backend, workers, address)  # a bad backend is refused before anything is written
     for name in dict.fromkeys(cfg.agents):  # a missing checkpoint fails here, not in every episode
         try:
             _driving_agent(name, cfg)
         except (OSError, RuntimeError) as exc:
             raise ValueError(f"agent {name!r} cannot be built: {exc}") from exc
+    executor = make_backend(backend, workers, address)  # a bad backend is refused before anything is written
     config_file = out_dir / "episodes" / "config.json"
     config = json.loads(json.dumps(asdict(cfg)))  # as it reads back (tuples become lists)
     if config_file.exists():
