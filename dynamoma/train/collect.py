@@ -40,8 +40,6 @@ __all__ = ["ALL_SETTINGS", "CollectConfig", "EpisodeJob", "collect", "collect_ep
 
 #: Every DOMM setting: the paper's three, the two handovers and the DOMM+ motion families.
 ALL_SETTINGS = SETTINGS
-#: Agents that read ground truth: their tracked grasp is not an observation.
-PRIVILEGED_AGENTS = ("oracle",)
 
 
 @dataclass(frozen=True)
@@ -81,10 +79,11 @@ class CollectConfig:
         if isinstance(self.agents, str) or not self.agents:
             raise ValueError(f"agents must be a non-empty tuple of agent names, got {self.agents!r}")
         for name in self.agents:
-            cls = AGENTS.get(name.partition("@")[0])  # NAME@WEIGHTS: agent NAME with those weights
+            # NAME@WEIGHTS: agent NAME with those weights
+            cls = AGENTS.get(name.partition("@")[0]) if isinstance(name, str) else None
             if cls is None:
                 raise ValueError(f"unknown agent {name!r}: choose from {sorted(AGENTS)}")
-            if name in PRIVILEGED_AGENTS or getattr(cls, "privileged", False):
+            if getattr(cls, "privileged", False):  # the oracle: its tracked grasp is not an observation
                 raise ValueError(f"agent {name!r} reads ground truth: its grasps are not observations")
             if not issubclass(cls, (GraspAgent, RLAgent)):
                 # The frames read the tracked grasp of a hand-written agent (GraspAgent.last_g_cur).

@@ -126,6 +126,10 @@ def test_collect_refuses_bad_configs():
         CollectConfig(agents=("kf", "oracle"))
     with pytest.raises(ValueError, match="unknown agent"):
         CollectConfig(agents=("kff",))
+    with pytest.raises(ValueError, match="unknown agent"):
+        CollectConfig(agents=("kf", 3))
+    with pytest.raises(ValueError, match="ground truth"):
+        CollectConfig(agents=("oracle@weights.pt",))
     with pytest.raises(ValueError, match="tuple of agent names"):
         CollectConfig(agents="kf")
     with pytest.raises(ValueError, match="tuple of agent names"):
