@@ -48,6 +48,8 @@ __all__ = [
 FLIP_Z = np.diag([-1.0, -1.0, 1.0])
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
+_np_sin, _np_cos, _np_arccos = np.sin, np.cos, np.arccos
+_ROW_0001 = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 def _as_float(x: np.ndarray, name: str, trailing: tuple[int, ...], check: bool = True) -> np.ndarray:
@@ -86,6 +88,8 @@ def so3_exp(w: np.ndarray, check: bool = True) -> np.ndarray:
     """Rotation matrix of the rotation vector ``w`` (axis * angle, radians), Rodrigues.
     ``check=False`` skips the input checks (here and in the functions below that take it)."""
     w = _as_float(w, "w", (3,), check)
+    if w.shape == (3,):  # one rotation (most calls): the same arithmetic on Python floats
+        return _so3_exp_one(w)
     theta = np.sqrt(np.add.reduce(w * w, axis=-1))[..., None, None]  # np.linalg.norm's numbers
     K = skew(w, check=False)
     small = theta < 1e-8
@@ -95,9 +99,32 @@ def so3_exp(w: np.ndarray, check: bool = True) -> np.ndarray:
     return _EYE3 + a * K + b * (K @ K)
 
 
+def _so3_exp_one(w: np.ndarray) -> np.ndarray:
+    """:func:`so3_exp` of one rotation vector, operation for operation: ``K @ K`` by numpy's
+    matmul (its rounding, fused or not, is numpy's), ``sin`` / ``cos`` by numpy's ufuncs
+    (they need not round as ``math``'s do), the rest on Python floats in numpy's order."""
+    w0, w1, w2 = w.tolist()
+    t = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    K = np.array(((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0)))
+    (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = (K @ K).tolist()
+    if t < 1e-8:
+        a, b = 1.0 - t * t / 6.0, 0.5 - t * t / 24.0
+    else:
+        a, b = float(_np_sin(t)) / t, (1.0 - float(_np_cos(t))) / (t * t)
+    return np.array((
+        (1.0 + a * 0.0 + b * k00, 0.0 + a * -w2 + b * k01, 0.0 + a * w1 + b * k02),
+        (0.0 + a * w2 + b * k10, 1.0 + a * 0.0 + b * k11, 0.0 + a * -w0 + b * k12),
+        (0.0 + a * -w1 + b * k20, 0.0 + a * w0 + b * k21, 1.0 + a * 0.0 + b * k22),
+    ))
+
+
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector (axis * angle, angle in [0, pi]) of the rotation matrix ``R``."""
     R = _as_float(R, "R", (3, 3))
+    if R.shape == (3, 3):
+        out = _so3_log_one(R)
+        if out is not None:
+            return out
     m = R.reshape(-1, 3, 3)
     cos = np.clip((np.trace(m, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     theta = np.arccos(cos)
@@ -117,9 +144,23 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return out.reshape(R.shape[:-2] + (3,))
 
 
+def _so3_log_one(R: np.ndarray) -> np.ndarray | None:
+    """:func:`so3_log` of one rotation, operation for operation (``arccos`` and ``sin`` by
+    numpy's ufuncs); ``None`` near pi, where the batch code's axis recovery applies."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    cos = min(max((m00 + m11 + m22 - 1.0) / 2.0, -1.0), 1.0)
+    theta = float(_np_arccos(cos))
+    if theta > np.pi - 1e-3:
+        return None
+    scale = 1.0 + theta * theta / 6.0 if theta < 1e-6 else theta / float(_np_sin(theta))
+    return np.array((0.5 * (m21 - m12) * scale, 0.5 * (m02 - m20) * scale, 0.5 * (m10 - m01) * scale))
+
+
 def matrix_to_r6(R: np.ndarray, check: bool = True) -> np.ndarray:
     """6-D rotation ``[r11 r21 r31 r12 r22 r32]`` (first two columns) of ``R`` (..., 3, 3)."""
     R = _as_float(R, "R", (3, 3), check)
+    if R.ndim == 2:
+        return R.T[:2].ravel()  # a copy: R.T is not contiguous
     return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
 
 
@@ -132,17 +173,7 @@ def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> np.nd
     r6 = _as_float(r6, "r6", (6,), check)
     if r6.size == 6:  # one rotation (most calls): the same arithmetic on Python floats
         return _r6_one(r6, eps, check).reshape(r6.shape[:-1] + (3, 3))
-    a, b = r6[..., :3], r6[..., 3:]
-    # Norms as np.linalg.norm computes them (the same numbers, without its Python wrapper).
-    na = np.sqrt(np.add.reduce(a * a, axis=-1, keepdims=True))
-    if check and (na < eps).any():
-        raise ValueError("6-D rotation has a zero first column")
-    x = a / na
-    b = b - np.add.reduce(x * b, axis=-1, keepdims=True) * x
-    nb = np.sqrt(np.add.reduce(b * b, axis=-1, keepdims=True))
-    if check and (nb < eps).any():
-        raise ValueError("6-D rotation columns are parallel")
-    y = b / nb
+    x, y = r6_columns(r6, eps, check)
     out = np.empty(r6.shape[:-1] + (3, 3))
     out[..., 0] = x
     out[..., 1] = y
@@ -153,6 +184,22 @@ def r6_to_matrix(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> np.nd
     out[..., 1, 2] = x2 * y0 - x0 * y2
     out[..., 2, 2] = x0 * y1 - x1 * y0
     return out
+
+
+def r6_columns(r6: np.ndarray, eps: float = 1e-9, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The first two columns ``(x, y)`` (..., 3) of :func:`r6_to_matrix` (a batch of 6-D
+    rotations, not checked for shape), without the third."""
+    a, b = r6[..., :3], r6[..., 3:]
+    # Norms as np.linalg.norm computes them (the same numbers, without its Python wrapper).
+    na = np.sqrt(np.add.reduce(a * a, axis=-1, keepdims=True))
+    if check and (na < eps).any():
+        raise ValueError("6-D rotation has a zero first column")
+    x = a / na
+    b = b - np.add.reduce(x * b, axis=-1, keepdims=True) * x
+    nb = np.sqrt(np.add.reduce(b * b, axis=-1, keepdims=True))
+    if check and (nb < eps).any():
+        raise ValueError("6-D rotation columns are parallel")
+    return x, b / nb
 
 
 def _r6_one(r6: np.ndarray, eps: float, check: bool) -> np.ndarray:
@@ -281,6 +328,12 @@ def make_transform(R: np.ndarray, p: np.ndarray, check: bool = True) -> np.ndarr
     """4x4 homogeneous transform (or batch) from rotation ``R`` and translation ``p`` (m)."""
     R = _as_float(R, "R", (3, 3), check)
     p = _as_float(p, "p", (3,), check)
+    if R.ndim == 2 and p.ndim == 1:  # one transform: skip the broadcasting
+        T = np.empty((4, 4))
+        T[:3, :3] = R
+        T[:3, 3] = p
+        T[3] = _ROW_0001
+        return T
     shape = np.broadcast_shapes(R.shape[:-2], p.shape[:-1])
     T = np.zeros(shape + (4, 4))
     T[..., :3, :3] = R

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dynamoma.kinematics.rotations import matrix_to_r6, r6_to_matrix
+from dynamoma.kinematics.checks import all_finite
+from dynamoma.kinematics.rotations import matrix_to_r6, r6_columns, r6_to_matrix
 from dynamoma.policy.config import ObservationConfig
 
 __all__ = ["OBJECT_DIM", "PHASES", "PROP_DIM", "BaseState", "FeatureBuilder", "base_frame"]
@@ -176,10 +177,21 @@ def _relative(g: np.ndarray, R_bw: np.ndarray, p_tcp: np.ndarray) -> np.ndarray:
     """9-D world poses -> position relative to the tcp and 6-D rotation, base axes."""
     g = np.asarray(g, float)
     flat = g.reshape(-1, 9)
-    pos = (flat[:, :3] - p_tcp) @ R_bw.T
-    R = r6_to_matrix(flat[:, 3:])
-    r6 = matrix_to_r6(np.einsum("ij,njk->nik", R_bw, R))
-    return np.concatenate([pos, r6.reshape(-1, 6)], axis=1).reshape(g.shape)
+    out = np.empty((len(flat), 9))
+    out[:, :3] = (flat[:, :3] - p_tcp) @ R_bw.T
+    if len(flat) == 1:
+        rot = np.einsum("ij,njk->nik", R_bw, r6_to_matrix(flat[:, 3:]))
+    else:
+        if not all_finite(flat[:, 3:]):
+            raise ValueError("6-D rotation contains NaN or inf")
+        # Only the first two columns (a 6-D rotation has no third), by the same einsum as
+        # on whole matrices: the same numbers.
+        x, y = r6_columns(flat[:, 3:])
+        cols = np.empty((len(flat), 3, 2))
+        cols[:, :, 0], cols[:, :, 1] = x, y
+        rot = np.einsum("ij,njk->nik", R_bw, cols)
+    out[:, 3:6], out[:, 6:] = rot[:, :, 0], rot[:, :, 1]
+    return out.reshape(g.shape)
 
 
 def _base_velocity(q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:

@@ -101,6 +101,12 @@ class EnvSlots:
                 envs[s] = env
             agent = RLAgent(policy=_no_policy, config=policy_cfg)
             share = self.objects[i % len(self.objects)::cfg.num_envs]
+            # Build the share's worlds and matchers now (about 40 ms each), not at the
+            # slot's first episode of each object: a build inside a step stalls the
+            # vector step, and every worker waits for the slowest one.
+            for name in share:
+                env._world_for(name)
+                env.matcher(name)
             self.slots.append({"index": i, "envs": envs, "agent": agent, "episode": -1, "objects": share})
         self.horizon = self.slots[0]["agent"].horizon
         self.dims = self.slots[0]["agent"].features.dims()

@@ -123,3 +123,21 @@ def test_align_grasp_flip_picks_the_closer_equivalent_rotation(rotations):
         assert np.allclose(A, R) or np.allclose(A, R @ rot.FLIP_Z)
         assert rot.rotation_distance(ref, A) == pytest.approx(float(rot.grasp_rotation_distance(ref, R)), abs=1e-9)
     assert np.allclose(rot.align_grasp_flip(ref @ rot.FLIP_Z, ref), ref)
+
+
+def test_one_rotation_gives_the_batch_codes_numbers():
+    # so3_exp / so3_log of a single item take a path of their own (Python floats): the
+    # same numbers to the last bit as the batch code, near 0 and near pi included.
+    rng = np.random.default_rng(5)
+    ws = [rng.normal(size=3) * 10 ** rng.uniform(-10, 0.5) for _ in range(2000)]
+    ws += [np.zeros(3), np.array([0.0, -0.0, 1e-9])]
+    ws += [w / np.linalg.norm(w) * (np.pi - 10 ** rng.uniform(-8, -1)) for w in ws[:300]]
+    for w in ws:
+        R = rot.so3_exp(w)
+        assert np.array_equal(R, rot.so3_exp(w[None])[0])
+        assert np.array_equal(rot.so3_log(R), rot.so3_log(R[None])[0])
+        T = rot.make_transform(R, w)
+        assert np.array_equal(T, rot.make_transform(R[None], w[None])[0])
+        assert np.array_equal(rot.matrix_to_r6(R), rot.matrix_to_r6(R[None])[0])
+    with pytest.raises(ValueError):
+        rot.so3_exp(np.array([np.nan, 0.0, 0.0]))

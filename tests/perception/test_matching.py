@@ -72,3 +72,24 @@ def test_empty_annotations_and_bad_input():
         GraspMatcher(GraspSet(np.eye(4)[None], [1.0], [0.05])).match(bad)
     with pytest.raises(ValueError):
         GraspMatcher(GraspSet.empty(), pos_tol=0.0)
+
+
+def test_pruned_search_gives_the_full_searchs_answer_ties_included():
+    # Many grasps around a small object, some duplicated (ties go to the first index), and
+    # queries both near one grasp and far from all: match() must equal the argmin of the
+    # normalised distance over every grasp.
+    rng = np.random.default_rng(3)
+    T = np.stack([_pose(rng.normal(size=3), rng.normal(0.0, 0.06, 3)) for _ in range(600)])
+    T = np.concatenate([T, T[::7]])
+    m = GraspMatcher(GraspSet(T, np.ones(len(T)), np.full(len(T), 0.05)))
+    for k in range(300):
+        q = T[rng.integers(len(T))].copy() if k % 2 else _pose(rng.normal(size=3), rng.normal(0.0, 0.3, 3))
+        q[:3, :3] = so3_exp(rng.normal(0.0, 0.15, 3)) @ q[:3, :3]
+        q[:3, 3] += rng.normal(0.0, 0.02, 3)
+        if k % 10 == 1:
+            q = T[rng.integers(len(T))]  # exactly on a grasp (and on its duplicate)
+        dp, dr = m.distances(q)
+        norm = np.maximum(dp / m.pos_tol, dr / m.rot_tol)
+        i = int(np.argmin(norm))
+        r = m.match(q)
+        assert (r.index, r.position_error, r.rotation_error, r.normalized) == (i, dp[i], dr[i], norm[i])
