@@ -117,13 +117,20 @@ class KalmanFilterPredictor:
         P = np.zeros((n_f, 2, 2))
         P[:, 0, 0], P[:, 1, 1] = r2, 1.0
         q2 = q2[:, None, None]
+        z = meas.reshape(len(meas), 3 * n_f)
+        axes = np.repeat(np.arange(n_f), 3)  # each filter's gain onto its three axes
+        models: dict[float, tuple] = {}  # per step length: F, F^T and the process noise (samples are mostly evenly spaced)
         for k in range(1, len(times)):
             h = times[k] - times[k - 1]
-            F = np.array([[1.0, h], [0.0, 1.0]])
+            m = models.get(h)
+            if m is None:
+                F = np.array([[1.0, h], [0.0, 1.0]])
+                m = models[h] = F, F.T, q2 * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+            F, Ft, Q = m
             s = F @ s
-            P = F @ P @ F.T + q2 * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+            P = F @ P @ Ft + Q
             K = P[:, :, 0] / (P[:, 0, 0] + r2)[:, None]  # (F, 2): each filter's gain
-            s = s + np.repeat(K.T, 3, axis=1) * (meas[k].ravel() - s[0])
+            s = s + K.T[:, axes] * (z[k] - s[0])
             P = P - K[:, :, None] * P[:, None, 0]  # (I - K H) P with H = [1 0]
         return s[0].reshape(n_f, 3), s[1].reshape(n_f, 3)
 
