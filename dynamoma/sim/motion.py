@@ -193,7 +193,8 @@ class ObjectMotion:
     def poses(self, times: np.ndarray) -> np.ndarray:
         """4x4 world poses (n, 4, 4) at the ``n`` times ``times`` (s), in one call."""
         t = np.asarray(times, dtype=float).reshape(-1)
-        T = np.tile(np.eye(4), (len(t), 1, 1))
+        T = np.zeros((len(t), 4, 4))
+        T[:, 3, 3] = 1.0
         T[:, :3, :3] = so3_exp(self.spin_axis[None, :] * (self.spin_rate * t)[:, None]) @ self.R0
         T[:, :3, 3] = self.position(t)
         return T
