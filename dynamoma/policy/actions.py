@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dynamoma.kinematics.checks import all_finite
 from dynamoma.kinematics.rotations import so3_exp
 from dynamoma.policy.config import ActionConfig
 from dynamoma.policy.features import base_frame
@@ -49,9 +50,9 @@ class ActionDecoder:
         a = np.asarray(action, float).reshape(-1)
         if a.shape != (ACTION_DIM,):
             raise ValueError(f"policy action must have {ACTION_DIM} numbers, got shape {np.shape(action)}")
-        if not np.isfinite(a).all():
+        if not all_finite(a):
             raise ValueError(f"policy action is not finite: {a}")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's numbers, without its wrapper
 
     def close_vote(self, rule_close: bool, action: np.ndarray) -> bool:
         """The close switch: the rule's vote plus ``a[8]`` is positive."""
