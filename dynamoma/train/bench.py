@@ -30,8 +30,8 @@ def measure_vec_env(env_cfg, policy_cfg, reward_cfg, steps: int = 100, warmup: i
     the teacher's initial noise; seeded by ``seed``). Returns the env steps per second
     over all slots (``env_steps_per_s``), per slot, the wall time per vector step (ms),
     this process's CPU milliseconds per env step (with workers: the learner side's merging
-    and dispatch; without: the env itself) and
-    the episodes that ended while timed."""
+    and dispatch; without: the env itself), the episodes that ended while timed and the
+    start-up time (s: the workers started, every slot's worlds built; not in the rate)."""
     import torch
 
     from dynamoma.train.vec_env import DommVecEnv
@@ -42,7 +42,9 @@ def measure_vec_env(env_cfg, policy_cfg, reward_cfg, steps: int = 100, warmup: i
     n = env_cfg.num_envs
     actions = [torch.from_numpy(np.clip(rng.normal(0.0, action_std, (n, 9)), -1, 1).astype(np.float32))
                for _ in range(warmup + steps)]
+    t_start = time.perf_counter()
     env = DommVecEnv(env_cfg, policy_cfg, reward_cfg)
+    startup = time.perf_counter() - t_start
     try:
         for a in actions[:warmup]:
             env.step(a)
@@ -58,7 +60,7 @@ def measure_vec_env(env_cfg, policy_cfg, reward_cfg, steps: int = 100, warmup: i
     return {"num_envs": n, "workers": env_cfg.workers, "workers_backend": env_cfg.workers_backend, "steps": steps,
             "env_steps_per_s": total / wall, "env_steps_per_s_per_slot": steps / wall,
             "vector_step_ms": 1000.0 * wall / steps, "learner_cpu_ms_per_env_step": 1000.0 * cpu / total,
-            "episodes_ended": episodes}
+            "episodes_ended": episodes, "startup_s": startup}
 
 
 def main(config: str | None = None, num_envs: int | None = None, workers: int | None = None, steps: int = 100,
@@ -88,7 +90,7 @@ def main(config: str | None = None, num_envs: int | None = None, workers: int | 
     print(f"  {r['env_steps_per_s']:.0f} env steps/s in all ({r['env_steps_per_s_per_slot']:.1f} per slot), "
           f"{r['vector_step_ms']:.1f} ms per vector step, {r['learner_cpu_ms_per_env_step']:.2f} CPU ms per env step "
           f"in this process ({'the env itself' if env_cfg.workers == 0 else 'merging and dispatch'}); "
-          f"{r['episodes_ended']} episodes ended")
+          f"{r['episodes_ended']} episodes ended; start-up (worlds built) {r['startup_s']:.1f} s, not timed")
     if json_path:
         Path(json_path).write_text(json.dumps({"config": config, "env": asdict(env_cfg), "policy_base": policy_cfg.base, "result": r},
                                               indent=1))

@@ -12,7 +12,7 @@ Episodes are seeded: slot ``i``'s ``k``-th episode is global episode ``e = i + k
 num_envs``, with seed ``seed + e`` and setting ``settings[e % len(settings)]``; its object
 is the ``k``-th (cyclically) of the slot's share ``objects[i % n :: num_envs]`` (``n`` the
 number of objects), so all objects are trained on and each slot builds only the worlds
-of its share. The same ``seed`` gives the same episodes whatever ``workers`` and
+of its share, when it is made. The same ``seed`` gives the same episodes whatever ``workers`` and
 ``workers_backend`` are.
 
 Observation groups (a ``TensorDict`` of flat float32 rows): those of

@@ -181,6 +181,20 @@ def test_bench_train_env_reports_the_vector_envs_throughput(tmp_path, capsys):
     assert (r["num_envs"], r["workers"], r["steps"]) == (2, 0, 3)
     assert np.isfinite(r["env_steps_per_s"]) and r["env_steps_per_s"] > 0
     assert r["env_steps_per_s"] == pytest.approx(2 * r["env_steps_per_s_per_slot"])
+    assert r["startup_s"] > 0
     assert saved["env"]["scenario"]["detector_period"] == 2  # the training simplifications by default
     assert cli.main(["bench-train-env", "--num-envs", "1", "--workers", "0", "--steps", "0"]) == 2
     assert "steps >= 1" in capsys.readouterr().err
+
+
+def test_slots_build_their_worlds_up_front():
+    # A world built inside a vector step would stall every worker: each slot has the
+    # worlds and matchers of its whole share of the objects before the first step.
+    from dynamoma.train.vec_env import EnvSlots
+
+    cfg = replace(EASY, objects=("055_baseball", "017_orange", "077_rubiks_cube"))
+    slots = EnvSlots(cfg, PolicyConfig(), RewardConfig(), [0, 1])
+    for slot in slots.slots:
+        env = next(iter(slot["envs"].values()))
+        assert set(env._worlds) == set(slot["objects"]) == set(env._matchers)
+        assert all(e._worlds is env._worlds for e in slot["envs"].values())
