@@ -119,7 +119,8 @@ class KalmanFilterPredictor:
         q2 = q2[:, None, None]
         z = meas.reshape(len(meas), 3 * n_f)
         axes = np.repeat(np.arange(n_f), 3)  # each filter's gain onto its three axes
-        models: dict[float, tuple] = {}  # per step length: F, F^T and the process noise (samples are mostly evenly spaced)
+        # Per step length (samples are mostly evenly spaced): F, F^T and the process noise.
+        models: dict[float, tuple] = {}
         for k in range(1, len(times)):
             h = times[k] - times[k - 1]
             m = models.get(h)
