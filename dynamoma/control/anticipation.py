@@ -15,7 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from dynamoma.kinematics.checks import all_finite
-from dynamoma.kinematics.rotations import grasp_rotation_distance, matrix_to_r6, r6_columns, r6_to_matrix
+from dynamoma.kinematics.rotations import (
+    align_grasp_flip,
+    grasp_rotation_distance,
+    matrix_to_r6,
+    r6_to_matrix,
+)
 
 __all__ = ["AnticipationConfig", "trust_alpha", "future_weights", "anticipation_target", "future_reward"]
 
@@ -65,21 +70,9 @@ def future_weights(alpha: float, horizon: int) -> np.ndarray:
 
 
 def _align_to(reference_R: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Replace each pose's rotation (a T x 9 batch, orthonormalised) by the closer of
-    itself and its flip about +z, as ``align_grasp_flip(r6_to_matrix(...))`` does, column
-    by column (the flip negates the first two columns; the third only decides)."""
-    x, y = r6_columns(g[:, 3:])
-    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
-    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
-    (a0, b0, e0), (a1, b1, e1), (a2, b2, e2) = np.asarray(reference_R, float).tolist()
-    # Column dots with the reference, summed in align_grasp_flip's order.
-    c0 = x0 * a0 + x1 * a1 + x2 * a2
-    c1 = y0 * b0 + y1 * b1 + y2 * b2
-    c2 = (x1 * y2 - x2 * y1) * e0 + (x2 * y0 - x0 * y2) * e1 + (x0 * y1 - x1 * y0) * e2
-    sign = np.where(c2 - c0 - c1 > c0 + c1 + c2, -1.0, 1.0)[:, None]
-    out = np.empty_like(g)
-    out[:, :3] = g[:, :3]
-    out[:, 3:6], out[:, 6:] = sign * x, sign * y
+    """Replace each pose's rotation by the closer of itself and its flip about +z."""
+    out = g.copy()
+    out[..., 3:] = matrix_to_r6(align_grasp_flip(r6_to_matrix(g[..., 3:]), reference_R))
     return out
 
 
