@@ -342,7 +342,8 @@ def _train_policy(args: argparse.Namespace) -> int:
     from dynamoma.train.env_workers import WorkerError
     from dynamoma.train.stages import StageConfig, load_stage_config, train_stage
 
-    over = {"iterations": args.iterations, "seed": args.seed, "init": args.init}
+    over = {"iterations": args.iterations, "seed": args.seed, "init": args.init,
+            "learner_threads": args.learner_threads}
     cfg = load_stage_config(args.config, stage=args.stage, **over) if args.config else replace(
         StageConfig(stage="teacher"), stage=args.stage, **{k: v for k, v in over.items() if v is not None})
     env_over = {"workers_backend": args.workers_backend, "address": args.address}
@@ -815,6 +816,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--init", help="the previous stage's run folder (student: the teacher's; finetune: the student's)")
     s.add_argument("--iterations", type=int, help="training iterations (overrides the config)")
     s.add_argument("--seed", type=int, help="seed (overrides the config)")
+    s.add_argument("--learner-threads", type=int, help="torch threads of the learner's update (overrides the config; "
+                   "the shipped stage files say 1, as their weights were trained, the default is 2)")
     s.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     s.add_argument("--variant", help="train this baseline or ablation (dynamoma.policy.variants: its base agent and "
                    "observation groups replace the config's; default --out out/policy/VARIANT/STAGE)")

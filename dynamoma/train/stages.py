@@ -70,7 +70,11 @@ class StageConfig:
     slots; ``seed`` (torch, numpy, Python); ``save_every`` iterations a checkpoint (all
     episodes restart there, so keep ``save_every * steps_per_env`` a few episode lengths);
     ``init`` the previous stage's run folder (``student``: the teacher's, ``finetune``: the
-    student's)."""
+    student's). ``learner_threads``: torch threads of the learner's update (PPO or
+    distillation), during which the env workers wait; its rollouts use one (the workers
+    hold the cores then). The number changes the update's rounding, so a run is resumed
+    with the one it started with.
+    """
 
     stage: str = "teacher"
     iterations: int = 300
@@ -78,6 +82,7 @@ class StageConfig:
     seed: int = 0
     save_every: int = 10
     init: str | None = None
+    learner_threads: int = 2
     env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -88,6 +93,8 @@ class StageConfig:
             raise ValueError(f"stage must be one of {STAGES}, got {self.stage!r}")
         if self.iterations < 1 or self.steps_per_env < 1 or self.save_every < 1:
             raise ValueError("iterations, steps_per_env and save_every must be >= 1")
+        if isinstance(self.learner_threads, bool) or not isinstance(self.learner_threads, int) or self.learner_threads < 1:
+            raise ValueError(f"learner_threads must be an int >= 1, got {self.learner_threads!r}")
         if self.stage != "student" and self.env.num_envs * self.steps_per_env < self.ppo.num_mini_batches:
             raise ValueError(f"an iteration's {self.env.num_envs} x {self.steps_per_env} steps cannot fill "
                              f"{self.ppo.num_mini_batches} PPO mini-batches: raise num_envs or steps_per_env")
@@ -239,6 +246,7 @@ def train_stage(cfg: StageConfig, out: str | os.PathLike, resume: bool = False, 
         train_cfg = _train_cfg(cfg, env.dims)
         runner_cls = DistillationRunner if cfg.stage == "student" else OnPolicyRunner
         runner = runner_cls(env, copy.deepcopy(train_cfg), log_dir=str(out), device="cpu")
+        runner.alg.update = _on_threads(runner.alg.update, cfg.learner_threads)
         # The run's git/ folder records the checkout of the dynamoma code that runs, not
         # (rsl-rl's default) the one holding rsl-rl's install, which can be another's venv.
         runner.logger.git_status_repos = [str(Path(__file__).resolve().parent)]
@@ -279,6 +287,20 @@ def train_stage(cfg: StageConfig, out: str | os.PathLike, resume: bool = False, 
                 "wall_s": time.perf_counter() - wall0, "last": curve[-1] if curve else {}, "out": str(out)}
     finally:
         env.close()
+
+
+def _on_threads(update, n: int):
+    """``update`` run on ``n`` torch threads, back to one after it (the rollouts' count)."""
+    import torch
+
+    def run(*args, **kwargs):
+        torch.set_num_threads(n)
+        try:
+            return update(*args, **kwargs)
+        finally:
+            torch.set_num_threads(1)
+
+    return run
 
 
 def _progress(on: bool, total: int, start: int):

@@ -131,6 +131,28 @@ def test_resume_reaches_the_uninterrupted_weights(tmp_path, monkeypatch):
         train_stage(_stage(2), tmp_path / "full", progress=False)
     with pytest.raises(ValueError, match="steps_per_env"):
         train_stage(replace(_stage(3), steps_per_env=4), tmp_path / "full", resume=True, progress=False)
+    with pytest.raises(ValueError, match="learner_threads"):  # the update would round differently
+        train_stage(replace(_stage(3), learner_threads=1), tmp_path / "full", resume=True, progress=False)
+
+
+def test_the_update_runs_on_the_learner_threads_and_the_rollouts_on_one():
+    from dynamoma.train.stages import _on_threads
+
+    seen = []
+
+    def update(fail=False):
+        seen.append(torch.get_num_threads())
+        if fail:
+            raise RuntimeError("nan in the loss")
+
+    torch.set_num_threads(1)
+    _on_threads(update, 2)()
+    with pytest.raises(RuntimeError):
+        _on_threads(update, 3)(fail=True)
+    assert seen == [2, 3] and torch.get_num_threads() == 1
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="learner_threads"):
+            replace(_stage(1), learner_threads=bad)
 
 
 def test_student_and_finetune_follow_the_teacher(tmp_path):
