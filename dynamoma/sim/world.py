@@ -55,11 +55,21 @@ from dynamoma.sim.scene import build_scene
 
 __all__ = [
     "World", "CameraFrame", "HandConfig", "OBJECT_BODY", "HAND_BODY", "HAND_SHAPE_BODY", "HAND_SHAPE_GROUP",
-    "DEPTH_METHODS", "COLLISION_GROUP",
+    "DEPTH_METHODS", "COLLISION_GROUP", "SimulationUnstable",
 ]
 
 #: Name of the target object's body (its frame is the mesh file's frame).
 OBJECT_BODY = "object"
+#: MuJoCo's warnings of a diverged state (it resets the state after each of them).
+_DIVERGED = {int(getattr(mujoco.mjtWarning, f"mjWARN_BAD{w}")): w.lower() for w in ("QPOS", "QVEL", "QACC")}
+
+
+class SimulationUnstable(RuntimeError):
+    """MuJoCo's physics diverged (a NaN, inf or huge position, velocity or acceleration). MuJoCo then resets its
+    state to the model's rest pose and goes on, which would teleport the robot and the
+    object in the middle of an episode: :meth:`World.step` raises this instead, and the
+    episode cannot continue (the benchmark records the trial as crashed, the training
+    env ends the episode)."""
 #: Name of the mocap body that carries the object until the gripper holds it.
 HAND_BODY = "hand"
 #: Geom group of the object's collision parts: not drawn, not seen by the wrist camera.
@@ -483,6 +493,10 @@ class World:
             if hand is not None:
                 mocap_pos[m] = hand[0][k]
                 mocap_quat[m] = hand[1][k]
+        warnings = data.warning
+        for w, what in _DIVERGED.items():
+            if warnings[w].number:  # cleared by mj_resetData in reset()
+                raise SimulationUnstable(self._diverged(w, what))
         for _ in range(n):
             self.time += h
         self._q_base = base_q[-1].copy()
@@ -491,6 +505,17 @@ class World:
         mujoco.mj_forward(model, data)
         if self.held:
             self._update_grip()
+
+    def _diverged(self, warning: int, what: str) -> str:
+        """The error message of MuJoCo's ``warning`` (of a diverged ``what``)."""
+        i, model = int(self.data.warning[warning].lastinfo), self.model
+        if what == "qpos":  # lastinfo is a qpos address
+            joint = int(np.searchsorted(model.jnt_qposadr, i, side="right")) - 1 if 0 <= i < model.nq else -1
+        else:  # a DOF
+            joint = int(model.dof_jntid[i]) if 0 <= i < model.nv else -1
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint) if joint >= 0 else None
+        return (f"the physics diverged within the control step from t = {self.time:.4f} s (MuJoCo: NaN, inf or "
+                f"huge {what} at index {i}, joint {name!r}) and MuJoCo reset its state: the episode cannot go on")
 
     def _gripper_ramp(self, width: float, n: int) -> list[float]:
         """Each finger's servo target (m) over the next ``n`` physics steps: the opening

@@ -39,7 +39,9 @@ __all__ = ["TrainEnvConfig", "DommVecEnv", "EnvSlots"]
 #: Control steps between searches of the annotated grasp nearest to the base agent's grasp.
 MATCH_EVERY = 5
 #: Outcomes counted in the logs.
-OUTCOMES = ("held", "dropped", "not_lifted", "no_grip", "no_close")
+#: How a training episode ends: the benchmark's outcomes, and "unstable" (the physics
+#: diverged; the episode is cut as a time-out).
+OUTCOMES = ("held", "dropped", "not_lifted", "no_grip", "no_close", "unstable")
 
 
 @dataclass(frozen=True)
@@ -171,6 +173,7 @@ class EnvSlots:
 
     # -------------------------------------------------------------- stepping
     def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict]:
+        from dynamoma.sim.world import SimulationUnstable
         from dynamoma.train.rewards import step_reward
 
         n = len(self.slots)
@@ -180,7 +183,15 @@ class EnvSlots:
         for k, slot in enumerate(self.slots):
             agent, env = slot["agent"], slot["env"]
             a = agent.decoder.clip(actions[k])
-            obs, _, terminated, truncated, info = env.step(agent.apply(a))
+            try:
+                obs, _, terminated, truncated, info = env.step(agent.apply(a))
+            except SimulationUnstable:
+                # The rest of this episode would not be physics: end it as a time-out
+                # (no reward, nothing to blame the action for) and start the next one.
+                dones[k] = timeouts[k] = True
+                ended.append("unstable")
+                self._reset(k)
+                continue
             prev_mode = agent.base.last_mode
             self._observe(k, obs, info)
             b = agent.base

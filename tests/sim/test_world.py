@@ -8,7 +8,7 @@ from dynamoma.kinematics import RobotModel
 from dynamoma.kinematics.rotations import invert_transform
 from dynamoma.sim.motion import sample_motion
 from dynamoma.sim.scenarios import preset
-from dynamoma.sim.world import World
+from dynamoma.sim.world import SimulationUnstable, World
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +62,24 @@ def test_object_follows_its_motion_then_falls_when_released(robot, world):
     for _ in range(10):
         world.step(np.zeros(robot.nu), 0.085, 0.02)
     assert world.object_pose()[2, 3] < z0 - 0.02  # falls under gravity
+
+
+def test_diverged_physics_raises_instead_of_teleporting_the_robot(robot, world, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT here
+    motion = sample_motion(preset("frontal"), np.random.default_rng(1))
+    world.reset(robot.ready(), motion)
+    world.step(np.zeros(robot.nu), 0.085, 0.02)
+    t = world.time
+    world.data.qfrc_applied[-1] = np.inf  # the object's last DOF
+    with pytest.raises(SimulationUnstable, match="huge qacc at index .*joint .*episode cannot go on"):
+        world.step(np.zeros(robot.nu), 0.085, 0.02)
+    assert world.time == t  # the step did not count
+    world.data.qfrc_applied[:] = 0.0
+    with pytest.raises(SimulationUnstable):  # nor does any later one, until a reset
+        world.step(np.zeros(robot.nu), 0.085, 0.02)
+    world.reset(robot.ready(), motion)
+    world.step(np.zeros(robot.nu), 0.085, 0.02)
+    assert np.allclose(world.q()[:3], robot.ready()[:3], atol=1e-9)
 
 
 def test_wrist_depth_and_mask_see_the_object_where_it_is(robot, world):

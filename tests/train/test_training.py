@@ -220,3 +220,25 @@ def test_slots_build_their_worlds_up_front():
         env = next(iter(slot["envs"].values()))
         assert set(env._worlds) == set(slot["objects"]) == set(env._matchers)
         assert all(e._worlds is env._worlds for e in slot["envs"].values())
+
+
+def test_a_slot_whose_physics_diverges_starts_its_next_episode():
+    # MuJoCo resets a diverged simulation by itself; the slot must not train on the
+    # teleported rest of the episode, nor stop the run: the episode ends as a time-out.
+    from dynamoma.sim.world import SimulationUnstable
+    from dynamoma.train.vec_env import EnvSlots
+
+    slots = EnvSlots(EASY, PolicyConfig(), RewardConfig(), [0, 1])
+    slot = slots.slots[1]
+    env = slot["env"]
+
+    def diverge(action):
+        raise SimulationUnstable("the physics diverged")
+
+    env.step = diverge  # this episode's env only: the next episode may be another setting's
+    obs, rew, dones, timeouts, extra = slots.step(np.zeros((2, 9)))
+    assert dones.tolist() == [False, True] and timeouts.tolist() == [False, True] and rew[1] == 0.0
+    assert extra["outcomes"] == ["unstable"] and slots.counters() == {0: 0, 1: 1}
+    del env.step
+    assert all(np.isfinite(v).all() for v in obs.values())
+    slots.step(np.zeros((2, 9)))
