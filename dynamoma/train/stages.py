@@ -227,6 +227,7 @@ def train_stage(cfg: StageConfig, out: str | os.PathLike, resume: bool = False, 
         if not state_path.is_file():
             raise FileNotFoundError(f"nothing to resume in {out} (no state.pt)")
         saved = json.loads((out / "config.json").read_text())
+        saved.setdefault("learner_threads", 1)  # a run from before the field updated on one thread
         now = json.loads(json.dumps(cfg.to_dict(), default=list))
         saved.pop("iterations", None), now.pop("iterations", None)  # a resume may extend the run
         for d in (saved, now):  # ... or move to other workers (the same rollouts)

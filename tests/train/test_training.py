@@ -133,6 +133,14 @@ def test_resume_reaches_the_uninterrupted_weights(tmp_path, monkeypatch):
         train_stage(replace(_stage(3), steps_per_env=4), tmp_path / "full", resume=True, progress=False)
     with pytest.raises(ValueError, match="learner_threads"):  # the update would round differently
         train_stage(replace(_stage(3), learner_threads=1), tmp_path / "full", resume=True, progress=False)
+    # A run from before learner_threads existed updated on one thread.
+    saved = json.loads((tmp_path / "full" / "config.json").read_text())
+    del saved["learner_threads"]
+    (tmp_path / "full" / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="learner_threads"):
+        train_stage(_stage(3), tmp_path / "full", resume=True, progress=False)
+    assert train_stage(replace(_stage(3), learner_threads=1), tmp_path / "full", resume=True,
+                       progress=False)["iterations"] == 3
 
 
 def test_the_update_runs_on_the_learner_threads_and_the_rollouts_on_one():
