@@ -37,11 +37,16 @@ def test_the_fast_teacher_is_the_shipped_teacher_with_the_documented_changes():
     assert b[("env", "scenario", "detector_period")] == 4 and b[("learner_threads",)] == 2
 
 
-def test_the_fast_recipe_candidate_loads_as_the_agent_it_was_trained_as():
+CANDIDATES = {"fast_kf": ("dynamoma-rl-kf", "kf"), "fast_rl": ("dynamoma-rl", "dynamoma")}
+
+
+@pytest.mark.parametrize("folder", sorted(CANDIDATES))
+def test_the_fast_recipe_candidates_load_as_the_agents_they_were_trained_as(folder):
     from dynamoma.agents import make_agent
 
-    path = FILES[0].parent / "candidates" / "fast_kf" / "policy.pt"
-    agent = make_agent(f"dynamoma-rl-kf@{path}")
-    assert agent.policy.config.base == "kf" and agent.policy.meta["stage"] == "finetune"
+    path = FILES[0].parent / "candidates" / folder / "policy.pt"
+    name, base = CANDIDATES[folder]
+    agent = make_agent(f"{name}@{path}")
+    assert agent.policy.config.base == base and agent.policy.meta["stage"] == "finetune"
     with pytest.raises(ValueError):
         make_agent(f"gamma@{path}")  # trained as another variant
