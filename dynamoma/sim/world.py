@@ -60,16 +60,6 @@ __all__ = [
 
 #: Name of the target object's body (its frame is the mesh file's frame).
 OBJECT_BODY = "object"
-#: MuJoCo's warnings of a diverged state (it resets the state after each of them).
-_DIVERGED = {int(getattr(mujoco.mjtWarning, f"mjWARN_BAD{w}")): w.lower() for w in ("QPOS", "QVEL", "QACC")}
-
-
-class SimulationUnstable(RuntimeError):
-    """MuJoCo's physics diverged (a NaN, inf or huge position, velocity or acceleration). MuJoCo then resets its
-    state to the model's rest pose and goes on, which would teleport the robot and the
-    object in the middle of an episode: :meth:`World.step` raises this instead, and the
-    episode cannot continue (the benchmark records the trial as crashed, the training
-    env ends the episode)."""
 #: Name of the mocap body that carries the object until the gripper holds it.
 HAND_BODY = "hand"
 #: Geom group of the object's collision parts: not drawn, not seen by the wrist camera.
@@ -121,6 +111,18 @@ def _add_hand_shape(spec: mujoco.MjSpec) -> None:
     body.add_geom(name="hand_forearm", type=cap, size=[0.031, 0, 0], fromto=[*wrist, *elbow], **skin)
     body.add_geom(name="hand_sleeve", type=cap, size=[0.043, 0, 0],
                   fromto=[*cuff, *(elbow + 0.20 * (elbow - wrist) / 0.24)], rgba=list(SLEEVE_RGBA), **common)
+
+
+#: MuJoCo's warnings of a diverged state (it resets the state after each of them).
+_DIVERGED = {int(getattr(mujoco.mjtWarning, f"mjWARN_BAD{w}")): w.lower() for w in ("QPOS", "QVEL", "QACC")}
+
+
+class SimulationUnstable(RuntimeError):
+    """MuJoCo's physics diverged (a NaN, inf or huge position, velocity or acceleration).
+    MuJoCo then resets its state to the model's rest pose and goes on, which would teleport
+    the robot and the object in the middle of an episode: :meth:`World.step` raises this
+    instead, and the episode cannot continue (the benchmark records the trial as crashed,
+    the training env ends the episode)."""
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ Episodes are seeded: slot ``i``'s ``k``-th episode is global episode ``e = i + k
 num_envs``, with seed ``seed + e`` and setting ``settings[e % len(settings)]``; its object
 is the ``k``-th (cyclically) of the slot's share ``objects[i % n :: num_envs]`` (``n`` the
 number of objects), so all objects are trained on and each slot builds only the worlds
-of its share, when it is made. The same ``seed`` gives the same episodes whatever ``workers`` and
-``workers_backend`` are.
+of its share, when it is made. The same ``seed`` gives the same episodes whatever
+``workers`` and ``workers_backend`` are.
 
 Observation groups (a ``TensorDict`` of flat float32 rows): those of
 :class:`~dynamoma.policy.features.FeatureBuilder` (``prop``, ``grasp``, ``pred``, ``vis``
@@ -38,7 +38,6 @@ __all__ = ["TrainEnvConfig", "DommVecEnv", "EnvSlots"]
 
 #: Control steps between searches of the annotated grasp nearest to the base agent's grasp.
 MATCH_EVERY = 5
-#: Outcomes counted in the logs.
 #: How a training episode ends: the benchmark's outcomes, and "unstable" (the physics
 #: diverged; the episode is cut as a time-out).
 OUTCOMES = ("held", "dropped", "not_lifted", "no_grip", "no_close", "unstable")
