@@ -444,6 +444,7 @@ def test_page_mode_refuses_other_outputs(tmp_path, capsys):
     assert "RESULTS" in capsys.readouterr().err
 
 
-def test_the_committed_benchmark_page_matches_its_records(capsys):
-    assert cli.main(["report", "--page", str(REPO / "docs" / "benchmark" / "README.md"), "--check"]) == 0, \
+@pytest.mark.parametrize("page", ["README.md", "history.md"])
+def test_the_committed_benchmark_pages_match_their_records(page, capsys):
+    assert cli.main(["report", "--page", str(REPO / "docs" / "benchmark" / page), "--check"]) == 0, \
         capsys.readouterr().out
