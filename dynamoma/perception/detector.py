@@ -25,7 +25,13 @@ Algorithm (GPD-like, with one rule for what a single view cannot see):
    neighbourhood's planarity in the contact patches, since PCA normals at edges bisect
    the faces, and an observed contact whose patch has a mean (squared) planarity below
    ``min_contact_planarity`` (an edge or a corner) is rejected;
-6. non-maximum suppression (``nms_distance``, ``nms_angle_deg``, 180-degree symmetric)
+6. *distance from the centre* (``center_distance`` > 0; 0, the default, is off): each
+   score is divided by ``1 + (d / center_distance)^2``, ``d`` the tcp's distance from
+   the centroid of the visible (down-sampled) points. The antipodal test of step 4 sees no torque, but a
+   grasp far from the object's centre of mass must hold the object's weight as a torque
+   on the pads: a long object (a toy airplane, a clamp) gripped at one end twists out of
+   the fingers as it is lifted;
+7. non-maximum suppression (``nms_distance``, ``nms_angle_deg``, 180-degree symmetric)
    and the best ``max_grasps`` by score.
 
 A cloud with fewer than ``min_points`` valid points gives an empty :class:`GraspSet`.
@@ -63,10 +69,13 @@ class DetectorConfig:
     min_contact_planarity: float = 0.4
     nms_distance: float = 0.02
     nms_angle_deg: float = 30.0
+    center_distance: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_grasps < 0 or self.n_seeds < 1 or self.n_angles < 1 or not self.depths:
             raise ValueError("max_grasps >= 0, n_seeds >= 1, n_angles >= 1 and non-empty depths required")
+        if not (np.isfinite(self.center_distance) and self.center_distance >= 0):
+            raise ValueError(f"center_distance must be >= 0 (0: off), got {self.center_distance!r}")
         if self.min_points < 3:
             raise ValueError("min_points must be >= 3 (normals need neighbours)")
 
@@ -175,6 +184,9 @@ class GraspDetector:
         keep = np.nonzero(ev.valid)[0]
         if len(keep) == 0:
             return GraspSet.empty()
+        if cfg.center_distance > 0:
+            d = np.linalg.norm(ev.transforms[:, :3, 3] - P.mean(0), axis=1)
+            ev.scores[:] = ev.scores / (1.0 + (d / cfg.center_distance) ** 2)
         sel = keep[grasp_nms(ev.transforms[keep], ev.scores[keep], n_out, cfg.nms_distance,
                              np.radians(cfg.nms_angle_deg))]
         return GraspSet(ev.transforms[sel], ev.scores[sel], ev.widths[sel])

@@ -51,6 +51,7 @@ from dynamoma.control import ControllerConfig, Targets, TcpTaskConfig, WholeBody
 from dynamoma.kinematics.robot import RobotModel
 from dynamoma.kinematics.rotations import make_transform, so3_exp
 from dynamoma.perception.annotations import load_annotations
+from dynamoma.perception.detector import DetectorConfig
 from dynamoma.perception.fusion import FusionConfig
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.perception.matching import GraspMatcher
@@ -153,7 +154,8 @@ class DommEnv(gym.Env):
 
     ``hand`` sets how the object is held and let go (a scenario's non-zero
     ``hold_timeconst`` replaces its weld time constant; :attr:`hand` is the result),
-    ``hold`` the HoldSR thresholds. The physics step is the scenario's ``physics_dt``.
+    ``hold`` the HoldSR thresholds, ``detector`` the camera mode's grasp detector (its
+    defaults when ``None``). The physics step is the scenario's ``physics_dt``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -170,6 +172,7 @@ class DommEnv(gym.Env):
         hand: HandConfig = HandConfig(),
         hold: HoldConfig = HoldConfig(),
         render_mode: str | None = None,
+        detector: DetectorConfig | None = None,
     ) -> None:
         if grasp_source not in ("camera", "annotations"):
             raise ValueError(f"grasp_source must be 'camera' or 'annotations', got {grasp_source!r}")
@@ -199,7 +202,8 @@ class DommEnv(gym.Env):
             self.controller.solver = FaultySolver(self.controller.solver,
                                                   lambda: self.faults.solver_down(self.world.time))
         self.controller_info = None  # the last step's StepInfo (wall-clock solve times included)
-        self.sensing = Sensing(self.robot, sc, grasp_source, self.fusion_config, self.annotations, self.faults)
+        self.sensing = Sensing(self.robot, sc, grasp_source, self.fusion_config, self.annotations, self.faults,
+                               detector)
         self.evaluator = EpisodeEvaluator(self.robot, metrics, hold)
         self._worlds: dict[str, World] = {}
         self._matchers: dict[str, GraspMatcher] = {}

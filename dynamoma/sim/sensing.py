@@ -37,7 +37,7 @@ from scipy.ndimage import binary_erosion
 
 from dynamoma.kinematics.robot import RobotModel
 from dynamoma.kinematics.rotations import invert_transform, make_transform, matrix_to_pose9, pose9_to_matrix, so3_exp
-from dynamoma.perception.detector import GraspDetector
+from dynamoma.perception.detector import DetectorConfig, GraspDetector
 from dynamoma.perception.fusion import FusionConfig, GraspFusion
 from dynamoma.perception.grasps import GraspSet
 from dynamoma.perception.pointcloud import PinholeIntrinsics
@@ -59,7 +59,8 @@ class Sensing:
     ``annotations(name)`` returns the dense annotations of object ``name`` (annotation
     mode only). Randomness (pose noise, candidate noise, dropout, the detector's seeds)
     comes from the episode seed given to :meth:`reset`. ``faults`` holds the scenario's
-    injected faults and counts the events (its owner resets it per episode).
+    injected faults and counts the events (its owner resets it per episode). ``detector``
+    configures the camera mode's grasp detector (its defaults when ``None``).
     """
 
     def __init__(
@@ -70,8 +71,10 @@ class Sensing:
         fusion: FusionConfig,
         annotations: Callable[[str], GraspSet],
         faults: FaultLog | None = None,
+        detector: DetectorConfig | None = None,
     ) -> None:
         self.robot, self.scenario, self.grasp_source = robot, scenario, grasp_source
+        self.detector_config = detector or DetectorConfig()
         self.faults = FaultLog(scenario) if faults is None else faults
         self.fusion_config = fusion
         self._annotations = annotations
@@ -87,7 +90,7 @@ class Sensing:
         """Start an episode: fresh fusion, noise streams and detector from ``seed``."""
         self.object_name = object_name
         self._rng = np.random.default_rng([seed, 1])
-        self._detector = GraspDetector(seed=np.random.default_rng([seed, 2]))
+        self._detector = GraspDetector(self.detector_config, seed=np.random.default_rng([seed, 2]))
         self.fusion = GraspFusion(self.fusion_config)
         self._last_pose = np.full((4, 4), np.nan)
         self._last_seen = -np.inf

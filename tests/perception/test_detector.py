@@ -58,6 +58,29 @@ def test_face_on_view_still_finds_grasps_across_the_unseen_sides(box_mesh, synth
     assert len(blind) == 0
 
 
+@pytest.mark.parametrize("yaw", [0, 35])
+def test_a_long_object_is_gripped_nearer_its_centre(synth, yaw):
+    # A 30 cm bar seen from its side: every antipodal grasp along it scores alike, but one
+    # at an end must hold the bar's weight as a torque on the pads (center_distance, off
+    # by default).
+    import trimesh
+
+    bar = trimesh.creation.box((0.30, 0.04, 0.04))
+    T_wc = synth.camera_looking_at_origin(yaw, 0)
+    _, _, cloud, _ = synth.partial_view(bar, T_wc)
+
+    def best_distances(center_distance):
+        out = []
+        for seed in range(5):
+            g = GraspDetector(DetectorConfig(center_distance=center_distance), seed=seed).detect(cloud.points_camera)
+            assert len(g) and np.all((g.scores > 0) & (g.scores <= 1)) and np.all(np.diff(g.scores) <= 0)
+            out.append(np.linalg.norm(g.transformed(T_wc).transforms[0, :3, 3]))
+        return np.array(out)
+
+    plain, weighted = best_distances(0.0), best_distances(0.05)
+    assert weighted.sum() < 0.7 * plain.sum(), (plain, weighted)
+
+
 def test_detect_depth_returns_world_frame_grasps(box_mesh, synth):
     T_wc = synth.camera_looking_at_origin(35, 0)
     depth, mask, cloud, K = synth.partial_view(box_mesh, T_wc)
@@ -124,6 +147,9 @@ def test_config_validation():
         DetectorConfig(n_seeds=0)
     with pytest.raises(ValueError):
         DetectorConfig(min_points=2)
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="center_distance"):
+            DetectorConfig(center_distance=bad)
     with pytest.raises(ValueError, match="normals"):
         GraspDetector().detect(np.zeros((50, 3)), normals=np.zeros((49, 3)))
     assert isinstance(PinholeIntrinsics.from_fov(64, 48, 58.0), PinholeIntrinsics)

@@ -267,3 +267,14 @@ def test_a_lost_object_is_searched_for_about_where_it_was_seen():
     agent._prev_mode = "approach"
     agent._search(obs(20.0))
     assert agent._lost_since == 20.0  # lost again: a new search
+
+
+def test_the_detector_config_reaches_the_camera_modes_detector(cache):
+    from dynamoma.perception.detector import DetectorConfig
+
+    env = DommEnv(_static(10), grasp_source="camera", cache_dir=cache, detector=DetectorConfig(center_distance=0.05))
+    env.reset(seed=0)
+    assert env.sensing._detector.config.center_distance == 0.05
+    env.reset(seed=1)
+    assert env.sensing._detector.config.center_distance == 0.05
+    assert DommEnv(_static(10), cache_dir=cache).sensing.detector_config == DetectorConfig()
