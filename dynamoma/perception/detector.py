@@ -27,10 +27,10 @@ Algorithm (GPD-like, with one rule for what a single view cannot see):
    ``min_contact_planarity`` (an edge or a corner) is rejected;
 6. *distance from the centre* (``center_distance`` > 0; 0, the default, is off): each
    score is divided by ``1 + (d / center_distance)^2``, ``d`` the tcp's distance from
-   the centroid of the visible (down-sampled) points. The antipodal test of step 4 sees no torque, but a
-   grasp far from the object's centre of mass must hold the object's weight as a torque
-   on the pads: a long object (a toy airplane, a clamp) gripped at one end twists out of
-   the fingers as it is lifted;
+   the centroid of the visible (down-sampled) points. The antipodal test of step 4 sees
+   no torque, but a grasp far from the object's centre of mass must hold the object's
+   weight as a torque on the pads: a long object (a toy airplane, a clamp) gripped at
+   one end twists out of the fingers as it is lifted;
 7. non-maximum suppression (``nms_distance``, ``nms_angle_deg``, 180-degree symmetric)
    and the best ``max_grasps`` by score.
 
