@@ -142,7 +142,12 @@ class HandConfig:
     default 0.02 s lets a light object squeezed at 60 N sink centimetres into the pads);
     ``impratio``, MuJoCo's ratio of frictional to normal constraint impedance, with
     elliptic friction cones (the setting MuJoCo recommends against slip in grasps: with
-    pyramidal cones and impratio 1 a squeezed object creeps out of the fingers).
+    pyramidal cones and impratio 1 a squeezed object creeps out of the fingers);
+    ``noslip_iterations``, MuJoCo's no-slip post-processing of the friction forces (0:
+    off). MuJoCo's soft friction constraint gives way a little under any sustained
+    tangential load, even well inside the friction cone, so a squeezed object wedged
+    between tilted contact normals creeps out of the fingers over a second or two; the
+    no-slip pass removes that drift and leaves sliding outside the cone as it is.
     """
 
     hold_timeconst: float = 0.005
@@ -152,8 +157,12 @@ class HandConfig:
     pad_friction: float = 1.2
     pad_timeconst: float = 0.01
     impratio: float = 10.0
+    noslip_iterations: int = 0
 
     def __post_init__(self) -> None:
+        n = self.noslip_iterations
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"HandConfig.noslip_iterations must be an integer >= 0, got {n!r}")
         for name in ("hold_timeconst", "grip_force", "grip_time", "gripper_speed", "pad_friction", "pad_timeconst",
                      "impratio"):
             v = getattr(self, name)
@@ -212,6 +221,7 @@ class World:
         spec.option.timestep = physics_dt
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.impratio = hand.impratio
+        spec.option.noslip_iterations = int(hand.noslip_iterations)
         for body in spec.bodies:  # the robot's links: compensate gravity as a real arm does
             if body.name != "world":
                 body.gravcomp = 1.0

@@ -8,7 +8,7 @@ from dynamoma.kinematics import RobotModel
 from dynamoma.kinematics.rotations import invert_transform
 from dynamoma.sim.motion import sample_motion
 from dynamoma.sim.scenarios import preset
-from dynamoma.sim.world import SimulationUnstable, World
+from dynamoma.sim.world import HandConfig, SimulationUnstable, World
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +173,37 @@ def test_pressing_on_the_fingers_without_squeezing_is_no_grip(robot, tmp_path):
     assert (w.finger_forces() > w.hand.grip_force).all()
     assert w.held and not w.gripping() and w.squeeze_forces().min() < w.hand.grip_force
     w.close()
+
+
+def test_no_slip_keeps_a_ball_gripped_behind_its_equator_from_creeping_out(robot, tmp_path):
+    # A 7.3 cm ball whose centre is 2.7 cm beyond the tcp: the pads touch it about 30 deg
+    # off the closing axis, inside their friction cone (atan 1.2 = 50 deg), so it should
+    # stay. MuJoCo's soft friction lets it creep out regardless; the no-slip pass does not.
+    mesh = tmp_path / "ball.stl"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.0365).export(mesh)
+    q0 = robot.ready()
+    T = robot.pose("tcp", q0)
+    motion = _still(sample_motion(preset("frontal"), np.random.default_rng(0)), T[:3, 3] + 0.027 * T[:3, 2])
+    drift = {}
+    for n in (0, 10):
+        w = World(robot, mesh, hand=HandConfig(noslip_iterations=n))
+        assert w.model.opt.noslip_iterations == n
+        w.reset(q0, dataclasses.replace(motion, R0=np.eye(3)))
+        for _ in range(20):
+            w.step(np.zeros(robot.nu), 0.0, 0.02)
+        assert not w.held  # a stable grip: the hand let go
+        depth0 = (invert_transform(w.site_pose("tcp")) @ np.r_[w.object_center(), 1.0])[2]
+        u = np.zeros(robot.nu)
+        for i in range(100):  # lift for 0.5 s, then hold still for 1.5 s
+            u[3] = -0.3 if i < 25 else 0.0
+            w.step(u, 0.0, 0.02)
+        drift[n] = (invert_transform(w.site_pose("tcp")) @ np.r_[w.object_center(), 1.0])[2] - depth0
+        assert w.finger_contacts() == 2
+        w.close()
+    assert abs(drift[10]) < 1e-3 and drift[0] > 3e-3, drift
+
+
+def test_hand_config_rejects_a_bad_no_slip_count():
+    for bad in (-1, 2.5, True, "3"):
+        with pytest.raises(ValueError, match="noslip_iterations"):
+            HandConfig(noslip_iterations=bad)
