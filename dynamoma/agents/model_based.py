@@ -217,10 +217,11 @@ class GraspAgent:
     ends if the tcp falls back beyond twice that distance. After the close the fingers
     are given ``settle_time`` s to stop; an opening below ``empty_opening`` m means they
     closed on nothing: reopen for ``reopen_time`` s and try again. A held object is lifted
-    by ``lift_height`` m; if the opening falls below ``empty_opening`` during the lift, or,
-    ``lift_check`` s into it, the object is seen more than ``lift_lost_distance`` m further
-    below the tcp than at its first sighting in the lift (it stayed behind), it was not
-    gripped: reopen.
+    by ``lift_height`` m, its target rising at most ``lift_speed`` m/s (0, the default: at
+    once, the QP's speed limits alone setting the pace); if the opening falls below
+    ``empty_opening`` during the lift, or, ``lift_check`` s into it, the object is seen
+    more than ``lift_lost_distance`` m further below the tcp than at its first sighting in
+    the lift (it stayed behind), it was not gripped: reopen.
     ``lead_fade``: the lead of the anticipation target fades out inside ``d_near`` (see the
     module docstring).
     ``search_extrapolate`` (s; 0: the last sighting as it was), ``look_range`` (m; 0:
@@ -256,6 +257,7 @@ class GraspAgent:
         empty_opening: float = 0.0015,
         reopen_time: float = 0.5,
         lift_height: float = 0.15,
+        lift_speed: float = 0.0,
         lift_check: float = 0.6,
         lift_lost_distance: float = 0.05,
         search_rate: float = 1.0,
@@ -281,6 +283,9 @@ class GraspAgent:
         self.close_rule = close_rule or CloseRule()
         self.settle_time, self.empty_opening, self.reopen_time = settle_time, empty_opening, reopen_time
         self.lift_height, self.search_rate = lift_height, search_rate
+        if not (np.isfinite(lift_speed) and lift_speed >= 0):
+            raise ValueError(f"lift_speed must be >= 0 (0: at once), got {lift_speed!r}")
+        self.lift_speed = lift_speed
         self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance
         self.velocity_filter, self.search_period = velocity_filter, search_period
         self.search_start, self.search_grow, self.search_pitch = search_start, search_grow, search_pitch
@@ -495,6 +500,10 @@ class GraspAgent:
         # limit may tilt the held object rather than stop the lift.
         target = self._lift_target.copy()
         target[:3, :3] = T_tcp[:3, :3]
+        if self.lift_speed > 0:
+            # A ramp rather than a step: a fast start and a sudden stop shake the object
+            # in the fingers (accelerations of a few g at the QP's speed limits).
+            target[2, 3] -= max(0.0, self.lift_height - self.lift_speed * (t - self._phase_since))
         return {"tcp_target": target, "base_command": np.zeros(2), "close": True}
 
     def _search(self, obs: dict) -> dict:

@@ -1,6 +1,7 @@
 """The hand-written agents' final approach and lift, on synthetic observations."""
 
 import numpy as np
+import pytest
 
 from dynamoma.agents.model_based import GraspAgent
 from dynamoma.control.anticipation import anticipation_target
@@ -60,6 +61,24 @@ def test_fingers_that_close_on_nothing_during_the_lift_reopen():
         agent._lift_target = make_transform(R_GRASP, np.array([1.0, 0.0, 0.95]))
         a = agent.act(_obs(0.02, opening))
         assert agent.phase == phase and a["close"] == (phase == "lift")
+
+
+def test_a_lift_speed_ramps_the_lift_target_up_from_where_the_grip_was_made():
+    start = np.array([1.0, 0.0, 0.8])
+
+    def lift_heights(**kwargs):
+        agent = GraspAgent(**kwargs)
+        agent.reset()
+        agent.act(_obs(0.0, 0.03))
+        agent._set_phase("lift", 0.0)
+        agent._lift_target = make_transform(R_GRASP, start + [0.0, 0.0, agent.lift_height])
+        return [agent.act(_obs(t, 0.03))["tcp_target"][2, 3] - start[2] for t in (0.02, 0.2, 0.4, 1.0)]
+
+    assert np.allclose(lift_heights(), 0.15)  # off: the whole height at once
+    assert np.allclose(lift_heights(lift_speed=0.25), [0.005, 0.05, 0.1, 0.15])
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="lift_speed"):
+            GraspAgent(lift_speed=bad)
 
 
 def test_the_close_rule_can_be_revised_on_other_inputs():
