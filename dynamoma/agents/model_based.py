@@ -283,7 +283,8 @@ class GraspAgent:
         self.close_rule = close_rule or CloseRule()
         self.settle_time, self.empty_opening, self.reopen_time = settle_time, empty_opening, reopen_time
         self.lift_height, self.search_rate = lift_height, search_rate
-        if not (np.isfinite(lift_speed) and lift_speed >= 0):
+        if isinstance(lift_speed, bool) or not isinstance(lift_speed, (int, float)) or not lift_speed >= 0 \
+                or not np.isfinite(lift_speed):
             raise ValueError(f"lift_speed must be >= 0 (0: at once), got {lift_speed!r}")
         self.lift_speed = lift_speed
         self.lift_check, self.lift_lost_distance = lift_check, lift_lost_distance

@@ -185,8 +185,8 @@ class GraspDetector:
         if len(keep) == 0:
             return GraspSet.empty()
         if cfg.center_distance > 0:
-            d = np.linalg.norm(ev.transforms[:, :3, 3] - P.mean(0), axis=1)
-            ev.scores[:] = ev.scores / (1.0 + (d / cfg.center_distance) ** 2)
+            d = np.linalg.norm(ev.transforms[keep, :3, 3] - P.mean(0), axis=1)
+            ev.scores[keep] /= 1.0 + (d / cfg.center_distance) ** 2
         sel = keep[grasp_nms(ev.transforms[keep], ev.scores[keep], n_out, cfg.nms_distance,
                              np.radians(cfg.nms_angle_deg))]
         return GraspSet(ev.transforms[sel], ev.scores[sel], ev.widths[sel])

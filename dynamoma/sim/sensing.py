@@ -74,6 +74,8 @@ class Sensing:
         detector: DetectorConfig | None = None,
     ) -> None:
         self.robot, self.scenario, self.grasp_source = robot, scenario, grasp_source
+        if detector is not None and not isinstance(detector, DetectorConfig):
+            raise ValueError(f"detector must be a DetectorConfig or None, got {type(detector).__name__}")
         self.detector_config = detector or DetectorConfig()
         self.faults = FaultLog(scenario) if faults is None else faults
         self.fusion_config = fusion

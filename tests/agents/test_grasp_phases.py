@@ -76,7 +76,7 @@ def test_a_lift_speed_ramps_the_lift_target_up_from_where_the_grip_was_made():
 
     assert np.allclose(lift_heights(), 0.15)  # off: the whole height at once
     assert np.allclose(lift_heights(lift_speed=0.25), [0.005, 0.05, 0.1, 0.15])
-    for bad in (-0.1, float("nan")):
+    for bad in (-0.1, float("nan"), "fast", True):
         with pytest.raises(ValueError, match="lift_speed"):
             GraspAgent(lift_speed=bad)
 

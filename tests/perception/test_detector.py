@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import trimesh
 
 from dynamoma.perception.annotations import sample_surface
 from dynamoma.perception.detector import DetectorConfig, GraspDetector, grasp_nms
@@ -63,8 +64,6 @@ def test_a_long_object_is_gripped_nearer_its_centre(synth, yaw):
     # A 30 cm bar seen from its side: every antipodal grasp along it scores alike, but one
     # at an end must hold the bar's weight as a torque on the pads (center_distance, off
     # by default).
-    import trimesh
-
     bar = trimesh.creation.box((0.30, 0.04, 0.04))
     T_wc = synth.camera_looking_at_origin(yaw, 0)
     _, _, cloud, _ = synth.partial_view(bar, T_wc)

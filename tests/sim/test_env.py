@@ -278,3 +278,5 @@ def test_the_detector_config_reaches_the_camera_modes_detector(cache):
     env.reset(seed=1)
     assert env.sensing._detector.config.center_distance == 0.05
     assert DommEnv(_static(10), cache_dir=cache).sensing.detector_config == DetectorConfig()
+    with pytest.raises(ValueError, match="DetectorConfig"):
+        DommEnv(_static(10), cache_dir=cache, detector={"center_distance": 0.05})
