@@ -159,15 +159,26 @@ class PostureConfig:
     A soft task: it acts mostly in the tcp task's null space, and biases the other tasks in
     proportion to ``weight^2`` times the rate it asks for, ``gain * e / dt`` capped at
     ``max_speed`` (rad/s, norm over the joints).
+
+    Joint-limit avoidance (off while ``limit_zone`` is 0): an arm joint closer than
+    ``limit_zone`` rad to one of its limits is asked to move away from it at
+    ``limit_speed * s`` rad/s with weight ``limit_weight * s`` (per rad/s), ``s`` rising
+    smoothly from 0 at the zone's edge to 1 at the limit. A joint held at its limit by the
+    tcp task (the pan wound up after an object that moved past the robot) is so unwound
+    through the base's yaw and the other joints; a step with every joint outside the zone
+    is the same as without the term, bit for bit.
     """
 
     weight: float = 0.03  # per rad/s
     gain: float = 0.02
     max_speed: float | None = 0.1
     nominal: tuple[float, ...] | None = None
+    limit_zone: float = 0.0
+    limit_weight: float = 0.3
+    limit_speed: float = 0.5
 
     def __post_init__(self) -> None:
-        _check_nonneg(self, "weight")
+        _check_nonneg(self, "weight", "limit_zone", "limit_weight", "limit_speed")
         _check_pos(self, "max_speed")
         _check_gain(self)
         if self.nominal is not None:

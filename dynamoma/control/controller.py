@@ -43,7 +43,7 @@ from dynamoma.control.limits import (
 )
 from dynamoma.control.solvers import make_solver
 from dynamoma.control.state import KinematicState, PinocchioLayout
-from dynamoma.control.tasks import BaseCommandTask, GazeTask, PostureTask, Task, TcpPoseTask
+from dynamoma.control.tasks import BaseCommandTask, GazeTask, JointLimitAvoidance, PostureTask, Task, TcpPoseTask
 
 __all__ = ["Targets", "Command", "StepInfo", "WholeBodyController"]
 
@@ -241,6 +241,11 @@ class WholeBodyController:
         self._nominal = nominal.copy()
 
         lim = cfg.limits
+        self._limit_avoidance = None
+        if pc.limit_zone > 0 and pc.limit_weight > 0 and pc.limit_speed > 0:
+            self._limit_avoidance = JointLimitAvoidance(robot.arm_lower + lim.position_margin,
+                                                        robot.arm_upper - lim.position_margin,
+                                                        pc.limit_zone, pc.limit_weight, pc.limit_speed)
         b = robot.base
         vscale = lim.arm_velocity_scale * robot.arm_velocity_limit
         v_max = b.v_max if lim.v_max is None else lim.v_max
@@ -648,6 +653,8 @@ class WholeBodyController:
         if mu:
             Hd += mu
         np.dot(A.T, nb, out=g)
+        if self._limit_avoidance is not None:
+            self._limit_avoidance.add_to(Hd, g, q[self._arm_q], self.robot.nu - self.robot.n_arm)
 
         # -- constraints --------------------------------------------------------------
         prev = self._prev

@@ -32,7 +32,7 @@ import pinocchio as pin
 from dynamoma.kinematics.checks import all_finite, is_rotation
 from dynamoma.kinematics.rotations import FLIP_Z
 
-__all__ = ["Task", "TcpPoseTask", "GazeTask", "BaseCommandTask", "PostureTask"]
+__all__ = ["Task", "TcpPoseTask", "GazeTask", "BaseCommandTask", "PostureTask", "JointLimitAvoidance"]
 
 
 def _weights(weight: float | Sequence[float], dim: int, name: str) -> np.ndarray:
@@ -636,3 +636,42 @@ class PostureTask(Task):
             J[:, nu - self.dim :] = np.eye(self.dim)
             self._J = J
         return J
+
+
+class JointLimitAvoidance:
+    """A soft push of the arm joints away from their position limits, inside ``zone`` rad.
+
+    For a joint at distance ``d < zone`` from its nearer limit, ``s = smoothstep(1 - d /
+    zone)`` and the cost ``(weight * s)^2 * (qd - speed * s * sign)^2`` is added, ``sign``
+    pointing away from that limit (``weight`` per rad/s, ``speed`` rad/s). It has no rows:
+    it adds to the diagonal of ``H`` and to ``g`` (:meth:`add_to`), and only for joints in
+    the zone, so a step with none there is unchanged bit for bit. The hard position limits
+    (:class:`~dynamoma.control.limits.ArmPositionLimit`) stay what stops a joint; this term
+    makes the QP unwind a joint that the tasks hold at a limit, through the redundancy
+    (the base's yaw and the other joints).
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, zone: float, weight: float, speed: float) -> None:
+        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        if self.lower.shape != self.upper.shape or not np.all(self.upper > self.lower):
+            raise ValueError("JointLimitAvoidance needs lower < upper, one pair per joint")
+        for name, v in (("zone", zone), ("weight", weight), ("speed", speed)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"JointLimitAvoidance {name} must be a finite number > 0, got {v!r}")
+        self.zone, self.weight, self.speed = float(zone), float(weight), float(speed)
+        self._lo_in, self._hi_in = self.lower + self.zone, self.upper - self.zone
+
+    def add_to(self, H_diag: np.ndarray, g: np.ndarray, q_arm: np.ndarray, offset: int) -> bool:
+        """Add the term of the joints in the zone to ``H_diag`` and ``g`` (arm joint ``i``
+        is variable ``offset + i``); True when a joint was in the zone."""
+        low, high = q_arm < self._lo_in, q_arm > self._hi_in
+        if not (low.any() or high.any()):
+            return False
+        d = np.where(low, q_arm - self.lower, self.upper - q_arm)
+        x = np.clip(1.0 - d / self.zone, 0.0, 1.0) * (low | high)
+        s = x * x * (3.0 - 2.0 * x)
+        w2 = (self.weight * s) ** 2
+        n = len(q_arm)
+        H_diag[offset : offset + n] += w2
+        g[offset : offset + n] -= w2 * (self.speed * s * np.where(low, 1.0, -1.0))
+        return True
