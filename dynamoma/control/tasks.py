@@ -658,6 +658,9 @@ class JointLimitAvoidance:
         for name, v in (("zone", zone), ("weight", weight), ("speed", speed)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"JointLimitAvoidance {name} must be a finite number > 0, got {v!r}")
+        if not np.all(self.upper - self.lower > 2.0 * zone):
+            raise ValueError(f"JointLimitAvoidance zone {zone} rad must be under half of every joint's range "
+                             f"(the narrowest: {float(np.min(self.upper - self.lower)):.3f} rad)")
         self.zone, self.weight, self.speed = float(zone), float(weight), float(speed)
         self._lo_in, self._hi_in = self.lower + self.zone, self.upper - self.zone
 

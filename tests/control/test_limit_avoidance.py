@@ -69,6 +69,11 @@ def test_the_term_pushes_away_from_the_nearer_limit_only_inside_the_zone():
     assert g[2] < 0 < g[3]
 
 
+def test_a_zone_wider_than_half_a_joint_range_is_refused(robot):
+    with pytest.raises(ValueError, match="half of every joint's range"):
+        _controller(robot, 2.0)  # the shoulder lift spans 3.74 rad
+
+
 @pytest.mark.parametrize("field, value", [("limit_zone", -0.1), ("limit_weight", float("nan")),
                                           ("limit_speed", "fast")])
 def test_bad_settings_are_refused(field, value):
