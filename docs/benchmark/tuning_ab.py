@@ -1,11 +1,12 @@
 """Oracle (or any agent) on tuning seeds, camera mode, with options of the agent, the
-detector and the hand; one JSON line per episode, resumable. The A/B runs of
-docs/benchmark/README.md ("Replays of single failures show three mechanisms") were made
-with it, each against a run without options on the same seeds:
+detector, the hand and the whole-body QP; one JSON line per episode, resumable. The A/B
+runs of docs/benchmark/README.md ("Replays of single failures show three mechanisms", "A
+fourth mechanism, the arm winds up") were made with it, each against a run without
+options on the same seeds:
 
     python docs/benchmark/tuning_ab.py OUT.jsonl lateral,chasing,frontal 1000:1040 oracle \\
         [--agent '{"lift_speed": 0.25}'] [--detector '{"center_distance": 0.05}'] \\
-        [--hand '{"noslip_iterations": 10}'] [--qp '{"posture": {"weight": 0.1}}']
+        [--hand '{"noslip_iterations": 10}'] [--qp '{"posture": {"limit_zone": 0.3}}']
 
 Seeds outside the benchmark's 0..199. Pair two files by (setting, seed) to compare.
 """
