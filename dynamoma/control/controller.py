@@ -267,7 +267,7 @@ class WholeBodyController:
             fl = cfg.floor
             frames = fl.frames or FloorClearance.default_frames(robot)
             limits.append(FloorClearance(robot, frames, fl.margin, fl.gain, fl.height, fl.activation, self.tcp_frame))
-        spheres, capsules = robot.clearance.spheres, robot.clearance.capsules
+        spheres, capsules = robot.clearance.spheres, robot.clearance.capsules + robot.clearance.boxes
         if cfg.clearance is not None and bool(spheres) != bool(capsules):
             have, lack = ("spheres", "capsules") if spheres else ("capsules", "spheres")
             raise ValueError(

@@ -175,6 +175,14 @@ class KinematicState:
             return self.pose(frame)[:3, 3]
         return lay.translation(lay.frame_id(frame))
 
+    def translations(self, frames: tuple[str, ...]) -> np.ndarray:
+        """World positions (m) of the frames' origins, ``len(frames) x 3`` (no Jacobians)."""
+        lay = self._layout
+        if lay is None:
+            return np.array([self.translation(f) for f in frames])
+        model, data, update = lay.model, lay.data, pin.updateFramePlacement
+        return np.array([update(model, data, fid).translation for _, fid in lay.frame_ids(frames)])
+
     def jacobian(self, frame: str) -> np.ndarray:
         """6 x nu Jacobian of ``frame`` w.r.t. ``u = [v, omega, arm]``: rows [linear; angular],
         world axes."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Sequence
 
@@ -129,27 +129,86 @@ class RobotFrames:
 class SelfClearanceModel:
     """Parts of the robot that its joint limits alone do not keep apart, as simple shapes.
 
-    ``spheres``: ``(frame, radius)`` pairs, a sphere (m) about a frame's origin (e.g. a
-    wrist camera's housing); ``capsules``: ``(frame_a, frame_b, radius)``, a capsule (m)
-    about the segment between two frames' origins (e.g. a forearm). Every sphere is kept
-    clear of every capsule by the whole-body controller
+    * ``spheres``: ``(frame, radius[, name])``, a sphere (m) about a frame's origin (a
+      wrist camera's housing, a wrist link, the gripper);
+    * ``capsules``: ``(frame_a, frame_b, radius[, name])``, a capsule (m) about the
+      segment between two frames' origins (a forearm); ``frame_a == frame_b`` is a sphere
+      that is kept clear *of*;
+    * ``boxes``: ``(frame, [hx, hy, hz][, name])``, a box of those half sizes (m) centred
+      on a frame's origin along its axes (a base deck);
+    * ``frames``: ``{name: [parent_frame, x, y, z]}``, points fixed in another frame
+      (m, that frame's axes) added to the kinematic model, where a shape needs a centre
+      or an end that no link frame has;
+    * ``pairs``: ``(sphere name, capsule or box name)``, the pairs kept apart; empty (the
+      default): every sphere with every capsule and box.
+
+    A sphere's name defaults to its frame, a capsule's to ``"frame_a-frame_b"``, a box's
+    to its frame. The whole-body controller keeps each pair apart
     (:class:`dynamoma.control.clearance.SelfClearance`). Empty by default: no rows.
     """
 
-    spheres: tuple[tuple[str, float], ...] = ()
-    capsules: tuple[tuple[str, str, float], ...] = ()
+    spheres: tuple = ()
+    capsules: tuple = ()
+    boxes: tuple = ()
+    frames: dict = field(default_factory=dict)
+    pairs: tuple = ()
 
     def __post_init__(self) -> None:
+        def entries(rows, n: int, what: str, form: str):
+            out = []
+            for row in rows:
+                row = list(row) if isinstance(row, (list, tuple)) else [row]
+                if len(row) not in (n, n + 1):
+                    raise ValueError(f"self clearance: {what} are {form}, got {row!r}")
+                out.append(row)
+            return out
+
         try:
-            spheres = tuple((str(f), float(r)) for f, r in self.spheres)
-            capsules = tuple((str(a), str(b), float(r)) for a, b, r in self.capsules)
+            spheres = tuple((str(f), float(r), str(rest[0]) if rest else str(f))
+                            for f, r, *rest in entries(self.spheres, 2, "spheres", "[frame, radius(, name)]"))
+            capsules = tuple((str(a), str(b), float(r), str(rest[0]) if rest else f"{a}-{b}")
+                             for a, b, r, *rest in entries(self.capsules, 3, "capsules",
+                                                           "[frame_a, frame_b, radius(, name)]"))
+            boxes = tuple((str(f), tuple(float(x) for x in h), str(rest[0]) if rest else str(f))
+                          for f, h, *rest in entries(self.boxes, 2, "boxes", "[frame, [hx, hy, hz](, name)]"))
+            frames = tuple((str(k), str(v[0]), tuple(float(x) for x in v[1:])) for k, v in dict(self.frames).items())
+            pairs = tuple((str(a), str(b)) for a, b in self.pairs)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"self clearance: spheres are [frame, radius], capsules [frame_a, frame_b, radius]: {exc}") from None
-        for r in [s[1] for s in spheres] + [c[2] for c in capsules]:
+            raise ValueError(f"self clearance: spheres are [frame, radius(, name)], capsules [frame_a, frame_b, "
+                             f"radius(, name)], boxes [frame, [hx, hy, hz](, name)], frames {{name = [parent, x, y, "
+                             f"z]}}, pairs [sphere, capsule or box]: {exc}") from None
+        for r in [s[1] for s in spheres] + [c[2] for c in capsules] + [x for b in boxes for x in b[1]]:
             if not (math.isfinite(r) and r >= 0.0):
-                raise ValueError(f"self clearance: radii must be finite and >= 0, got {r}")
-        object.__setattr__(self, "spheres", spheres)
-        object.__setattr__(self, "capsules", capsules)
+                raise ValueError(f"self clearance: radii and half sizes must be finite and >= 0, got {r}")
+        if any(len(b[1]) != 3 for b in boxes):
+            raise ValueError("self clearance: a box has three half sizes [hx, hy, hz]")
+        if any(len(f[2]) != 3 or not all(math.isfinite(x) for x in f[2]) for f in frames):
+            raise ValueError(f"self clearance: frames are {{name = [parent_frame, x, y, z]}} (finite), got {frames}")
+        names = [s[2] for s in spheres], [c[3] for c in capsules] + [b[2] for b in boxes]
+        for kind, ns in zip(("sphere", "capsule or box"), names):
+            dup = sorted({n for n in ns if ns.count(n) > 1})
+            if dup:
+                raise ValueError(f"self clearance: {kind} names must be unique, repeated: {dup} (name them)")
+        for a, b in pairs:
+            if a not in names[0] or b not in names[1]:
+                raise ValueError(f"self clearance: pair ({a!r}, {b!r}) names no sphere {a!r} (known: {names[0]}) "
+                                 f"or no capsule or box {b!r} (known: {names[1]})")
+        for k, v in (("spheres", spheres), ("capsules", capsules), ("boxes", boxes), ("frames", frames),
+                     ("pairs", pairs)):
+            object.__setattr__(self, k, v)
+
+    def frame_names(self) -> set[str]:
+        """Every frame a shape is attached to."""
+        return {s[0] for s in self.spheres} | {f for c in self.capsules for f in c[:2]} | {b[0] for b in self.boxes}
+
+    def pair_list(self) -> list[tuple[tuple, tuple]]:
+        """``(sphere, other)`` entries of every pair kept apart, in the order of ``pairs``
+        (or spheres by capsules then boxes)."""
+        others = {c[3]: c for c in self.capsules} | {b[2]: b for b in self.boxes}
+        spheres = {s[2]: s for s in self.spheres}
+        if self.pairs:
+            return [(spheres[a], others[b]) for a, b in self.pairs]
+        return [(s, o) for s in self.spheres for o in others.values()]
 
 
 def _finite_vector(x: np.ndarray | Sequence[float], n: int, name: str) -> np.ndarray:
@@ -190,6 +249,7 @@ class RobotModel:
             raise ValueError(f"cannot parse robot description {path}: {exc}") from exc
         self.urdf_path = path
         self.package_dirs = [str(p) for p in (package_dirs or default_package_dirs())]
+        self._add_points(clearance.frames, path.name)
         self.data: pin.Data = self.model.createData()
         self.frames = frames
         self.base = base
@@ -199,9 +259,10 @@ class RobotModel:
         for role, name in vars(frames).items():
             if not self.model.existFrame(name):
                 raise ValueError(f"{path.name}: frame {name!r} (role {role!r}) not in the URDF")
-        for name in {s[0] for s in clearance.spheres} | {f for c in clearance.capsules for f in c[:2]}:
+        for name in clearance.frame_names():
             if not self.model.existFrame(name):
-                raise ValueError(f"{path.name}: self-clearance frame {name!r} not in the URDF")
+                raise ValueError(f"{path.name}: self-clearance frame {name!r} not in the URDF "
+                                 "(nor among [clearance] frames)")
         self.arm_joints = tuple(arm_joints)
         self.gripper_joints = tuple(gripper_joints)
         arm_iq, arm_iv = self._joint_indices(self.arm_joints, "arm")
@@ -231,6 +292,18 @@ class RobotModel:
                 raise ValueError("ready posture is outside the arm joint limits")
             self._ready = np.concatenate([np.zeros(3), ready_arm, [self.gripper_max]])
         self._fid: dict[str, int] = {}
+
+    def _add_points(self, points, where: str) -> None:
+        """Add the operational frames ``(name, parent_frame, (x, y, z))`` to the model."""
+        for name, parent, xyz in points:
+            if self.model.existFrame(name):
+                raise ValueError(f"{where}: [clearance] frame {name!r} exists already")
+            if not self.model.existFrame(parent):
+                raise ValueError(f"{where}: [clearance] frame {name!r}: parent frame {parent!r} not in the URDF")
+            pf = self.model.getFrameId(parent)
+            up = self.model.frames[pf]
+            placement = up.placement * pin.SE3(np.eye(3), np.array(xyz, dtype=float))
+            self.model.addFrame(pin.Frame(name, up.parentJoint, pf, placement, pin.FrameType.OP_FRAME))
 
     # ------------------------------------------------------------------ constructors
     @classmethod

@@ -61,20 +61,38 @@ def test_bad_clearance_declarations_are_refused(tmp_path):
         SelfClearanceModel(spheres=(("camera_optical",),))
     with pytest.raises(ValueError, match="finite"):
         SelfClearanceModel(spheres=(("camera_optical", -0.1),))
+    with pytest.raises(ValueError, match="three half sizes"):
+        SelfClearanceModel(boxes=(("base_link", [0.1, 0.1]),))
+    with pytest.raises(ValueError, match="unique"):
+        SelfClearanceModel(spheres=(("tool0", 0.05), ("tool0", 0.06)))
+    with pytest.raises(ValueError, match="no capsule or box 'nothing'"):
+        SelfClearanceModel(spheres=(("tool0", 0.05),), capsules=(("forearm_link", "wrist_1_link", 0.06),),
+                           pairs=(("tool0", "nothing"),))
     text = SHIPPED_ROBOT.read_text().replace('urdf = "mobile_ur5.urdf"', f'urdf = "{SHIPPED_ROBOT.parent / "mobile_ur5.urdf"}"')
     bad = tmp_path / "robot.toml"
-    bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["no_such_link", 0.05]]'))
+    sphere = '["camera_optical", 0.05, "camera"]'
+    assert sphere in text
+    bad.write_text(text.replace(sphere, '["no_such_link", 0.05, "camera"]'))
     with pytest.raises(ValueError, match="no_such_link"):
         RobotModel.from_config(bad)
-    bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["camera_optical", "big"]]'))
+    bad.write_text(text.replace(sphere, '["camera_optical", "big", "camera"]'))
     with pytest.raises(ValueError, match=str(bad.name)):
+        RobotModel.from_config(bad)
+    point = 'deck_centre = ["base_link", 0.0, 0.0, 0.23]'
+    assert point in text
+    bad.write_text(text.replace(point, 'deck_centre = ["no_such_parent", 0.0, 0.0, 0.23]'))
+    with pytest.raises(ValueError, match="no_such_parent"):
+        RobotModel.from_config(bad)
+    bad.write_text(text.replace(point, 'deck_centre = ["base_link", 0.0, 0.23]'))
+    with pytest.raises(ValueError, match="x, y, z"):
         RobotModel.from_config(bad)
     # A capsule that a joint moves without moving the sphere is refused (the rows use the
     # sphere's Jacobian alone).
-    bad.write_text(text.replace('[["camera_optical", 0.05]]', '[["forearm_link", 0.05]]')
-                   .replace('[["forearm_link", "wrist_1_link", 0.06]]', '[["camera_optical", "tcp", 0.03]]'))
+    r = RobotModel.from_config(SHIPPED_ROBOT)
+    wrong = SelfClearanceModel(spheres=(("forearm_link", 0.05),), capsules=(("camera_optical", "tcp", 0.03),))
+    r.clearance = wrong
     with pytest.raises(ValueError, match="upstream"):
-        SelfClearance(RobotModel.from_config(bad))
+        SelfClearance(r)
     # A robot that declares nothing gets no rows, and the limit refuses to be built for it.
     plain = tmp_path / "plain.toml"
     plain.write_text(text.split("[clearance]")[0])
@@ -84,16 +102,13 @@ def test_bad_clearance_declarations_are_refused(tmp_path):
         SelfClearance(r)
 
 
-def test_a_half_declared_clearance_model_is_refused_by_the_controller(tmp_path):
-    # Spheres without capsules (or the reverse) would give no rows at all: the controller
-    # says so instead of running without them.
-    text = SHIPPED_ROBOT.read_text().replace('urdf = "mobile_ur5.urdf"', f'urdf = "{SHIPPED_ROBOT.parent / "mobile_ur5.urdf"}"')
-    half = tmp_path / "half.toml"
-    for line, lacking in (('capsules = [["forearm_link", "wrist_1_link", 0.06]]', "capsules"),
-                          ('spheres = [["camera_optical", 0.05]]', "spheres")):
-        assert line in text
-        half.write_text(text.replace(line, ""))
-        r = RobotModel.from_config(half)
+def test_a_half_declared_clearance_model_is_refused_by_the_controller(robot):
+    # Spheres without capsules or boxes (or the reverse) would give no rows at all: the
+    # controller says so instead of running without them.
+    for model, lacking in ((SelfClearanceModel(spheres=(("tool0", 0.05),)), "capsules"),
+                           (SelfClearanceModel(capsules=(("forearm_link", "wrist_1_link", 0.06),)), "spheres")):
+        r = RobotModel.from_config(SHIPPED_ROBOT)
+        r.clearance = model
         with pytest.raises(ValueError, match=f"but no {lacking}"):
             WholeBodyController(r)
         with pytest.raises(ValueError, match="at least one sphere"):
@@ -116,8 +131,8 @@ def test_clearance_parameters_are_refused_with_the_bad_value_named(robot):
 
 
 def test_the_rows_are_the_exact_rate_of_the_clearance(robot):
-    # Only the sphere's Jacobian is used (module docstring): the row must still be the
-    # derivative of the clearance, for any command, anywhere.
+    # Only the sphere's Jacobian is used (module docstring): every row (capsules and the
+    # deck's box) must still be the derivative of its clearance, for any command, anywhere.
     rng = np.random.default_rng(0)
     lim, everywhere = SelfClearance(robot), SelfClearance(robot, activation=10.0)
     worst = 0.0
@@ -127,7 +142,8 @@ def test_the_rows_are_the_exact_rate_of_the_clearance(robot):
         q[robot.arm_slice] += rng.uniform(-0.8, 0.8, robot.n_arm)
         G, _ = everywhere.inequalities(KinematicState(robot, q), DT, np.zeros(robot.nu))
         u, eps = rng.normal(size=robot.nu), 1e-6
-        d0 = lim.clearances(KinematicState(robot, q))[0]
-        d1 = lim.clearances(KinematicState(robot, robot.integrate(q, u, eps)))[0]
-        worst = max(worst, abs((d1 - d0) / eps + G[0] @ u))
+        d0 = lim.clearances(KinematicState(robot, q))
+        d1 = lim.clearances(KinematicState(robot, robot.integrate(q, u, eps)))
+        ok = np.isfinite(everywhere.inequalities(KinematicState(robot, q), DT, np.zeros(robot.nu))[1])
+        worst = max(worst, float(np.abs(((d1 - d0) / eps + G @ u)[ok]).max()))
     assert worst < 1e-5, worst  # measured 5e-8 (finite differences)

@@ -4,8 +4,11 @@ with the annotated grasps (no detector) it does so too.
 
 Seeds 3000..3009 (outside the benchmark's 0..199 and the tuning seeds 1000..1029), the
 presets' own objects, the shipped defaults. About 2 minutes on one core. The goal is 8 of
-10 in every setting; lateral misses it by one episode (a strict xfail: the reason says
-what fails). Episodes are reproducible on one machine, not always across
+10 in every setting; frontal misses it by one episode (a strict xfail: the reason says
+what fails). Before the controller kept the arm's links apart (the self-clearance shapes),
+frontal held 8 and lateral 7; with them frontal 7 and lateral 8: over the 344 tuning
+episodes of docs/benchmark/README.md the shapes gained 31 episodes and lost 17, and any
+change of the controller changes about a quarter of the outcomes. Episodes are reproducible on one machine, not always across
 processors (docs/benchmark/README.md), so another machine may see a different count.
 """
 
@@ -26,14 +29,13 @@ def _gap(measured: str):
     return pytest.mark.xfail(strict=True, reason=f"goal 8 of 10 not reached: {measured}")
 
 
-# Measured with the shipped agents (frontal 8, lateral 7, chasing 10 of 10); `dynamoma diagnose
-# --controller oracle --setting lateral --seeds 3000:3010 --grasp-source camera` says why each miss failed.
-LATERAL_GAP = _gap("7 of 10 here; a mug never closed on (the gripper pressed on it, from above, while the hand "
-                   "held it on its path), a toy airplane lost from view for good with the robot touching it, and "
-                   "a Rubik's cube closed on a detected grasp 4.9 cm / 28 deg from every annotated one and dropped")
+# Measured with the shipped agents (frontal 7, lateral 8, chasing 9 of 10); `dynamoma diagnose
+# --controller oracle --setting frontal --seeds 3000:3010 --grasp-source camera` says why each miss failed.
+FRONTAL_GAP = _gap("7 of 10 here; a screwdriver never closed on (the robot touched it before any close), and "
+                   "a mug and a Windex bottle closed on detected grasps far from every annotated one and dropped")
 
 
-@pytest.mark.parametrize("setting", ["frontal", pytest.param("lateral", marks=LATERAL_GAP), "chasing"])
+@pytest.mark.parametrize("setting", [pytest.param("frontal", marks=FRONTAL_GAP), "lateral", "chasing"])
 def test_the_oracle_holds_a_moving_object_seen_by_the_camera(setting, cache):
     envs: dict = {}
     outcomes = []
