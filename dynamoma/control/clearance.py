@@ -112,6 +112,10 @@ class SelfClearance(RowLimit):
             self._columns.append((sel, ma[cols].tolist(), mb[cols].tolist()))
         self.n_rows = len(self.pairs)
         self._names = [f"{self.name}:{sn}:{on}" for _, _, _, sn, on in self.pairs]
+        self._radii = self._radius.tolist()
+        self._halves = [tuple(other[1]) if len(other) == 3 else None for _, other in pairs]
+        self._arm = robot.arm_slice
+        self._bound, self._cache = _motion_bounds(robot, self.pairs, self._halves), None
 
     def clearances(self, state) -> np.ndarray:
         """Each pair's clearance ``d`` (m, beyond the margin; negative inside it)."""
@@ -140,44 +144,84 @@ class SelfClearance(RowLimit):
         dist = np.sqrt((w * w).sum(axis=0))
         return dist - self._radius, s, P, A, Y[:, 2 * n:], dist
 
+    #: m: pairs within ``activation`` plus this at a full pass are re-evaluated every step.
+    near_band = 0.05
+
     def fill_inequalities(self, G, h, state, dt, previous):
-        d, s_all, P_all, A_all, B_all, dist = self._geometry(state)
-        # Pairs far apart get no row; a sphere's centre on the segment (or inside the box)
-        # gives no direction to keep them apart along.
-        near = np.flatnonzero((d <= self.activation) & (dist >= 1e-9))
-        for i in near.tolist():
-            cols, ma, mb = self._columns[i]
-            px, py, pz = P_all[:, i].tolist()
-            Ax, Ay, Az = A_all[:, i].tolist()
-            Bx, By, Bz = B_all[:, i].tolist()
-            s = float(s_all[i])
-            fa, fb = 1.0 - s, s
-            cx, cy, cz = Ax + s * (Bx - Ax), Ay + s * (By - Ay), Az + s * (Bz - Az)
-            inv = 1.0 / float(dist[i])
-            nx, ny, nz = (px - cx) * inv, (py - cy) * inv, (pz - cz) * inv
-            move_a, move_b = fa != 0.0, fb != 0.0  # an end with no share in c adds nothing
-            ax, ay, az = Ax - px, Ay - py, Az - pz
-            bx, by, bz = Bx - px, By - py, Bz - pz
-            vals = []
-            for (vx, vy, vz, wx, wy, wz), on_a, on_b in zip(state.jacobian(self.pairs[i][0])[:, cols].T.tolist(),
-                                                            ma, mb):
-                # Relative velocity of the sphere's centre and the segment's point c:
-                # v_p - (1 - s) v_a - s v_b, where an end this joint moves has the velocity
-                # v_p + w x (x - p) and one it does not move has none.
-                rx, ry, rz = vx, vy, vz
-                if on_a and move_a:
-                    rx -= fa * (vx + wy * az - wz * ay)
-                    ry -= fa * (vy + wz * ax - wx * az)
-                    rz -= fa * (vz + wx * ay - wy * ax)
-                if on_b and move_b:
-                    rx -= fb * (vx + wy * bz - wz * by)
-                    ry -= fb * (vy + wz * bx - wx * bz)
-                    rz -= fb * (vz + wx * by - wy * bx)
-                vals.append(-(nx * rx + ny * ry + nz * rz))
-            G[i, cols] = vals
-            di = float(d[i])
-            h[i] = self.gain / dt * di if di > 0.0 else 0.0
-        return bool(len(near))
+        # The far pairs are evaluated again only when the arm may have brought one of them
+        # within the activation distance: a clearance changes by at most the joints' motion
+        # times their lever arms (_motion_bounds), so until then the pairs near at the last
+        # full pass are the only candidates. Rows always come from the same per-pair code,
+        # whichever path chose the pairs.
+        q = state.q[self._arm]
+        c = self._cache
+        if c is None or not (c[3] is not None and (c[3] @ np.abs(q - c[0]) < c[2]).all()):
+            d = self._geometry(state)[0]
+            near = d <= self.activation + self.near_band
+            far = ~near
+            bound = self._bound[far] if self._bound is not None else None
+            self._cache = c = (q.copy(), np.flatnonzero(near).tolist(), d[far] - self.activation, bound)
+        wrote = False
+        for i in c[1]:
+            wrote |= self._fill_row(G, h, state, dt, i)
+        return wrote
+
+    def _pair(self, state, i: int):
+        """Pair ``i``'s ``(d, s, n, P, A, B)`` (clearance, the nearest point's place on the
+        segment, the unit vector from it to the sphere's centre or ``None``, the three
+        points), as Python floats (cheaper than numpy for three-vectors)."""
+        sf, a, b, _, _ = self.pairs[i]
+        px, py, pz = P = state.translation(sf).tolist()
+        half = self._halves[i]
+        if half is None:
+            A = state.translation(a).tolist()
+            B = state.translation(b).tolist()
+        else:  # the box's point nearest the centre, in the box's axes and back
+            T = state.pose(a)
+            R = T[:3, :3].tolist()
+            o = T[:3, 3].tolist()
+            dx, dy, dz = px - o[0], py - o[1], pz - o[2]
+            loc = [min(max(R[0][k] * dx + R[1][k] * dy + R[2][k] * dz, -half[k]), half[k]) for k in range(3)]
+            A = B = [o[j] + R[j][0] * loc[0] + R[j][1] * loc[1] + R[j][2] * loc[2] for j in range(3)]
+        ax, ay, az = A
+        ux, uy, uz = B[0] - ax, B[1] - ay, B[2] - az
+        L2 = ux * ux + uy * uy + uz * uz
+        s = 0.0 if L2 <= 0.0 else min(max(((px - ax) * ux + (py - ay) * uy + (pz - az) * uz) / L2, 0.0), 1.0)
+        wx, wy, wz = px - ax - s * ux, py - ay - s * uy, pz - az - s * uz
+        dist = math.sqrt(wx * wx + wy * wy + wz * wz)
+        n = None if dist < 1e-9 else (wx / dist, wy / dist, wz / dist)
+        return dist - self._radii[i], s, n, P, A, B
+
+    def _fill_row(self, G, h, state, dt, i: int) -> bool:
+        """Write pair ``i``'s row if it is within the activation distance; whether it did."""
+        d, s, n, P, A, B = self._pair(state, i)
+        if d > self.activation or n is None:
+            return False  # far apart, or no direction to keep them apart along
+        cols, ma, mb = self._columns[i]
+        nx, ny, nz = n
+        px, py, pz = P
+        fa, fb = 1.0 - s, s
+        move_a, move_b = fa != 0.0, fb != 0.0  # an end with no share in c adds nothing
+        ax, ay, az = A[0] - px, A[1] - py, A[2] - pz
+        bx, by, bz = B[0] - px, B[1] - py, B[2] - pz
+        vals = []
+        for (vx, vy, vz, wx, wy, wz), on_a, on_b in zip(state.jacobian(self.pairs[i][0])[:, cols].T.tolist(), ma, mb):
+            # Relative velocity of the sphere's centre and the segment's point c:
+            # v_p - (1 - s) v_a - s v_b, where an end this joint moves has the velocity
+            # v_p + w x (x - p) and one it does not move has none.
+            rx, ry, rz = vx, vy, vz
+            if on_a and move_a:
+                rx -= fa * (vx + wy * az - wz * ay)
+                ry -= fa * (vy + wz * ax - wx * az)
+                rz -= fa * (vz + wx * ay - wy * ax)
+            if on_b and move_b:
+                rx -= fb * (vx + wy * bz - wz * by)
+                ry -= fb * (vy + wz * bx - wx * bz)
+                rz -= fb * (vz + wx * by - wy * bx)
+            vals.append(-(nx * rx + ny * ry + nz * rz))
+        G[i, cols] = vals
+        h[i] = self.gain / dt * d if d > 0.0 else 0.0
+        return True
 
     def row_names(self, n_rows: int) -> list[str]:
         return list(self._names)
@@ -197,3 +241,43 @@ def _moving_columns(robot):
         return np.array([True, True] + [jid in chain for jid in arm])
 
     return moves
+
+
+def _motion_bounds(robot, pairs, halves):
+    """``K`` (pairs x arm joints): pair ``i``'s clearance changes by at most
+    ``K[i] @ |q_arm' - q_arm|`` between two configurations (m, rad), whatever the base
+    does; ``None`` where a shape moves with a joint that is not an arm joint (a finger).
+
+    The clearance is a distance between two rigid sets, so it changes by at most the
+    displacements of the two sets, taken in the frame of any link upstream of both (the
+    base's motion moves both alike). A joint that moves the sphere and the whole capsule
+    (the box) moves them alike too; any other joint ``j`` that moves a point displaces it
+    by at most ``|dq_j|`` times the point's distance from the joint's axis, bounded here by
+    the lengths of the kinematic chain from joint ``j`` to the point (plus a box's half
+    diagonal)."""
+    model = robot.model
+    arm = [model.getJointId(j) for j in robot.arm_joints]
+
+    def chain(frame: str) -> dict[int, float] | None:
+        """For each joint above ``frame``: the chain's length from that joint to the frame."""
+        f = model.frames[robot.frame_id(frame)]
+        out, length, j = {}, float(np.linalg.norm(f.placement.translation)), f.parentJoint
+        while j > 0:
+            if j not in arm and model.parents[j] > 0:
+                return None  # moved by a joint that is neither the base's nor the arm's
+            out[j] = length
+            length += float(np.linalg.norm(model.jointPlacements[j].translation))
+            j = model.parents[j]
+        return out
+
+    K = np.zeros((len(pairs), len(arm)))
+    for i, ((sf, a, b, _, _), half) in enumerate(zip(pairs, halves)):
+        cs, ca, cb = chain(sf), chain(a), chain(b)
+        if cs is None or ca is None or cb is None:
+            return None
+        extra = float(np.linalg.norm(half)) if half is not None else 0.0
+        for k, j in enumerate(arm):
+            if j in ca and j in cb:
+                continue  # moves the sphere and the whole capsule (box) alike
+            K[i, k] = cs.get(j, 0.0) + max(ca.get(j, 0.0), cb.get(j, 0.0)) + (extra if j in ca else 0.0)
+    return K
