@@ -147,3 +147,33 @@ def test_the_rows_are_the_exact_rate_of_the_clearance(robot):
         ok = np.isfinite(everywhere.inequalities(KinematicState(robot, q), DT, np.zeros(robot.nu))[1])
         worst = max(worst, float(np.abs(((d1 - d0) / eps + G @ u)[ok]).max()))
     assert worst < 1e-5, worst  # measured 5e-8 (finite differences)
+
+
+def test_far_pairs_left_out_by_the_motion_bound_give_the_rows_of_a_full_pass(robot):
+    # Between full passes only the pairs near at the last one are evaluated; the bound on
+    # how far the arm's motion can change a clearance must hold, and the rows must be
+    # those of a full pass at every step.
+    rng = np.random.default_rng(3)
+    lim, fresh = SelfClearance(robot), SelfClearance(robot)
+    q, skipped = robot.ready(), 0
+    for _ in range(1500):
+        q[robot.arm_slice] = np.clip(q[robot.arm_slice] + rng.normal(0.0, 0.03, robot.n_arm), robot.arm_lower,
+                                     robot.arm_upper)
+        q[:3] += rng.normal(0.0, 0.05, 3)
+        state = KinematicState(robot, q)
+        before = lim._cache
+        G, h = lim.inequalities(state, DT, np.zeros(robot.nu))
+        skipped += lim._cache is before
+        fresh._cache = None
+        G_full, h_full = fresh.inequalities(state, DT, np.zeros(robot.nu))
+        assert np.array_equal(G, G_full) and np.array_equal(h, h_full)
+    assert skipped > 1000  # the point of the bound: most steps need no full pass
+    # The bound itself, between random postures far apart.
+    for _ in range(500):
+        q0 = robot.ready()
+        q0[robot.arm_slice] = rng.uniform(np.maximum(robot.arm_lower, -np.pi), np.minimum(robot.arm_upper, np.pi))
+        q1 = q0.copy()
+        q1[:3] += rng.normal(0.0, 0.5, 3)
+        q1[robot.arm_slice] += rng.normal(0.0, 0.3, robot.n_arm)
+        change = np.abs(lim.clearances(KinematicState(robot, q1)) - lim.clearances(KinematicState(robot, q0)))
+        assert (change <= lim._bound @ np.abs(q1[robot.arm_slice] - q0[robot.arm_slice]) + 1e-12).all()
