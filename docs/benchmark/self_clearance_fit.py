@@ -25,7 +25,7 @@ import numpy as np
 from dynamoma.control import SelfClearance
 from dynamoma.control.state import KinematicState
 from dynamoma.kinematics import RobotModel
-from dynamoma.sim.robot_spec import robot_spec
+from dynamoma.sim.robot_spec import robot_spec, set_configuration
 
 #: Shape name -> the link whose hull it stands for (the camera housing has no collision geometry).
 LINKS = {"wrist_1": ["wrist_1_link"], "wrist_2": ["wrist_2_link"], "wrist_3": ["wrist_3_link"],
@@ -47,8 +47,6 @@ def main() -> None:
     for g in range(model.ngeom):
         if model.geom_contype[g] or model.geom_conaffinity[g]:
             geoms[model.body(model.geom_bodyid[g]).name].append(g)
-    qadr = [model.jnt_qposadr[model.joint(j).id] for j in robot.arm_joints]
-    fadr = [model.jnt_qposadr[model.joint(j).id] for j in robot.gripper_joints]
     # Model pairs by the links they stand for.
     by_links = defaultdict(list)
     for i, (_, _, _, s, o) in enumerate(lim.pairs):
@@ -61,9 +59,7 @@ def main() -> None:
     for _ in range(a.samples):
         q = robot.ready()
         q[robot.arm_slice] = rng.uniform(np.maximum(robot.arm_lower, -np.pi), np.minimum(robot.arm_upper, np.pi))
-        data.qpos[:] = 0.0
-        data.qpos[qadr] = q[robot.arm_slice]
-        data.qpos[fadr] = robot.gripper_max / len(fadr)
+        set_configuration(robot, model, data, q)  # the ready posture's gripper: open
         mujoco.mj_kinematics(model, data)
         d_model = lim.clearances(KinematicState(robot, q))
         for (ls, lo), rows in by_links.items():

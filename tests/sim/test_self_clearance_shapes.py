@@ -13,7 +13,7 @@ import pytest
 from dynamoma.control import SelfClearance, Targets, WholeBodyController
 from dynamoma.control.state import KinematicState
 from dynamoma.kinematics import RobotModel
-from dynamoma.sim.robot_spec import robot_spec
+from dynamoma.sim.robot_spec import robot_spec, set_configuration
 
 #: Shape name -> the links whose hulls it stands for (the camera's housing has no collision geometry).
 LINKS = {"wrist_1": ["wrist_1_link"], "wrist_2": ["wrist_2_link"], "wrist_3": ["wrist_3_link"],
@@ -48,11 +48,7 @@ def _geoms(model):
 
 
 def _set(model, data, robot, q):
-    data.qpos[:] = 0.0
-    for j, x in zip(robot.arm_joints, q[robot.arm_slice]):
-        data.qpos[model.jnt_qposadr[model.joint(j).id]] = x
-    for j in robot.gripper_joints:
-        data.qpos[model.jnt_qposadr[model.joint(j).id]] = q[-1] / len(robot.gripper_joints)
+    set_configuration(robot, model, data, q)
     mujoco.mj_kinematics(model, data)
 
 
