@@ -46,8 +46,10 @@ __all__ = ["SelfClearance"]
 
 class SelfClearance(RowLimit):
     """One linearised row per (sphere, capsule or box) pair of ``robot.clearance`` (module
-    doc). The clearances of all pairs are computed together; the rows only for the pairs
-    within ``activation``."""
+    doc), written for the pairs within ``activation``. All clearances are computed together
+    in a full pass; between full passes only the pairs that were within ``activation +
+    near_band`` are evaluated, until the arm has moved enough that a far pair may have
+    come within ``activation`` (:func:`_motion_bounds`)."""
 
     name = "clearance"
 
@@ -118,14 +120,8 @@ class SelfClearance(RowLimit):
         self._bound, self._cache = _motion_bounds(robot, self.pairs, self._halves), None
 
     def clearances(self, state) -> np.ndarray:
-        """Each pair's clearance ``d`` (m, beyond the margin; negative inside it)."""
-        return self._geometry(state)[0]
-
-    def _geometry(self, state):
-        """``(d, s, P, A, B, dist)`` of every pair: clearance, the nearest point's place
-        ``s`` on the segment ``A B`` (a box: ``A = B``, its point nearest the sphere), the
-        sphere's centre ``P`` (``P``, ``A``, ``B``: 3 x n, world) and the centre's distance
-        to the nearest point."""
+        """Each pair's clearance ``d`` (m, beyond the margin; negative inside it), all pairs
+        in one vectorised pass."""
         X = state.translations(self._frames)
         n = self.n_rows
         Y = X.T[:, self._gather]  # 3 x 3n: sphere centres, then the ends a, then the ends b
@@ -141,8 +137,7 @@ class SelfClearance(RowLimit):
         s = (w * u).sum(axis=0) / np.where(L2 > 0.0, L2, 1.0)
         np.clip(s, 0.0, 1.0, out=s)
         w -= s * u
-        dist = np.sqrt((w * w).sum(axis=0))
-        return dist - self._radius, s, P, A, Y[:, 2 * n:], dist
+        return np.sqrt((w * w).sum(axis=0)) - self._radius
 
     #: m: pairs within ``activation`` plus this at a full pass are re-evaluated every step.
     near_band = 0.05
@@ -156,7 +151,7 @@ class SelfClearance(RowLimit):
         q = state.q[self._arm]
         c = self._cache
         if c is None or not (c[3] is not None and (c[3] @ np.abs(q - c[0]) < c[2]).all()):
-            d = self._geometry(state)[0]
+            d = self.clearances(state)
             near = d <= self.activation + self.near_band
             far = ~near
             bound = self._bound[far] if self._bound is not None else None
