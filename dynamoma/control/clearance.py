@@ -155,23 +155,33 @@ class SelfClearance(RowLimit):
             near = d <= self.activation + self.near_band
             far = ~near
             bound = self._bound[far] if self._bound is not None else None
-            self._cache = c = (q.copy(), np.flatnonzero(near).tolist(), d[far] - self.activation, bound)
+            # The near pairs' frames, each once, and where each pair's points are among them.
+            frames, where = [], []
+            for i in np.flatnonzero(near).tolist():
+                sf, a, b, _, _ = self.pairs[i]
+                ends = (sf,) if self._halves[i] is not None else (sf, a, b)
+                for f in ends:
+                    if f not in frames:
+                        frames.append(f)
+                where.append((i, *(frames.index(f) for f in ends)))
+            self._cache = c = (q.copy(), tuple(frames), d[far] - self.activation, bound, where)
+        X = state.translations(c[1]).tolist() if c[1] else []
         wrote = False
-        for i in c[1]:
-            wrote |= self._fill_row(G, h, state, dt, i)
+        for i, *points in c[4]:
+            wrote |= self._fill_row(G, h, state, dt, i, [X[k] for k in points])
         return wrote
 
-    def _pair(self, state, i: int):
+    def _pair(self, state, i: int, points: list):
         """Pair ``i``'s ``(d, s, n, P, A, B)`` (clearance, the nearest point's place on the
         segment, the unit vector from it to the sphere's centre or ``None``, the three
-        points), as Python floats (cheaper than numpy for three-vectors)."""
-        sf, a, b, _, _ = self.pairs[i]
-        px, py, pz = P = state.translation(sf).tolist()
+        points), as Python floats (cheaper than numpy for three-vectors). ``points``: the
+        positions of the sphere's frame and (a capsule) of the segment's ends."""
+        px, py, pz = P = points[0]
         half = self._halves[i]
         if half is None:
-            A = state.translation(a).tolist()
-            B = state.translation(b).tolist()
+            A, B = points[1], points[2]
         else:  # the box's point nearest the centre, in the box's axes and back
+            a = self.pairs[i][1]
             T = state.pose(a)
             R = T[:3, :3].tolist()
             o = T[:3, 3].tolist()
@@ -187,9 +197,9 @@ class SelfClearance(RowLimit):
         n = None if dist < 1e-9 else (wx / dist, wy / dist, wz / dist)
         return dist - self._radii[i], s, n, P, A, B
 
-    def _fill_row(self, G, h, state, dt, i: int) -> bool:
+    def _fill_row(self, G, h, state, dt, i: int, points: list) -> bool:
         """Write pair ``i``'s row if it is within the activation distance; whether it did."""
-        d, s, n, P, A, B = self._pair(state, i)
+        d, s, n, P, A, B = self._pair(state, i, points)
         if d > self.activation or n is None:
             return False  # far apart, or no direction to keep them apart along
         cols, ma, mb = self._columns[i]
