@@ -36,12 +36,26 @@ the sphere (every joint that moves an end moves the sphere), which is checked.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from dynamoma.control.limits import RowLimit
 
 __all__ = ["SelfClearance"]
+
+
+class _Near(NamedTuple):
+    """What a full pass leaves for the steps after it: the arm's joints then, the near
+    pairs' frames and each near pair's index with its points among them, and per far pair
+    its clearance beyond the activation distance and its motion bound (``None``: no bound,
+    a full pass every step)."""
+
+    q: np.ndarray
+    frames: tuple
+    pairs: list
+    slack: np.ndarray
+    bound: np.ndarray | None
 
 
 class SelfClearance(RowLimit):
@@ -150,24 +164,23 @@ class SelfClearance(RowLimit):
         # whichever path chose the pairs.
         q = state.q[self._arm]
         c = self._cache
-        if c is None or not (c[3] is not None and (c[3] @ np.abs(q - c[0]) < c[2]).all()):
+        if c is None or c.bound is None or not (c.bound @ np.abs(q - c.q) < c.slack).all():
             d = self.clearances(state)
             near = d <= self.activation + self.near_band
             far = ~near
-            bound = self._bound[far] if self._bound is not None else None
-            # The near pairs' frames, each once, and where each pair's points are among them.
-            frames, where = [], []
+            frames, pairs = [], []
             for i in np.flatnonzero(near).tolist():
                 sf, a, b, _, _ = self.pairs[i]
                 ends = (sf,) if self._halves[i] is not None else (sf, a, b)
                 for f in ends:
                     if f not in frames:
                         frames.append(f)
-                where.append((i, *(frames.index(f) for f in ends)))
-            self._cache = c = (q.copy(), tuple(frames), d[far] - self.activation, bound, where)
-        X = state.translations(c[1]).tolist() if c[1] else []
+                pairs.append((i, *(frames.index(f) for f in ends)))
+            self._cache = c = _Near(q.copy(), tuple(frames), pairs, d[far] - self.activation,
+                                    self._bound[far] if self._bound is not None else None)
+        X = state.translations(c.frames).tolist() if c.frames else []
         wrote = False
-        for i, *points in c[4]:
+        for i, *points in c.pairs:
             wrote |= self._fill_row(G, h, state, dt, i, [X[k] for k in points])
         return wrote
 
