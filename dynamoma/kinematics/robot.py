@@ -143,14 +143,16 @@ class SelfClearanceModel:
       default): every sphere with every capsule and box.
 
     A sphere's name defaults to its frame, a capsule's to ``"frame_a-frame_b"``, a box's
-    to its frame. The whole-body controller keeps each pair apart
+    to its frame. After construction every field is a tuple of normalised entries:
+    ``(frame, radius, name)``, ``(frame_a, frame_b, radius, name)``, ``(frame, (hx, hy,
+    hz), name)``, ``(name, parent_frame, (x, y, z))`` and ``(sphere, other)``. The whole-body controller keeps each pair apart
     (:class:`dynamoma.control.clearance.SelfClearance`). Empty by default: no rows.
     """
 
     spheres: tuple = ()
     capsules: tuple = ()
     boxes: tuple = ()
-    frames: dict = field(default_factory=dict)
+    frames: dict | tuple = field(default_factory=dict)
     pairs: tuple = ()
 
     def __post_init__(self) -> None:
