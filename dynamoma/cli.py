@@ -399,8 +399,10 @@ def _eval_predictor(args: argparse.Namespace) -> int:
     )
 
 
-def _build_report(args: argparse.Namespace, results: list[str], figure: str | None, command: str | None):
-    """The report of ``dynamoma report``'s ``args`` over the record files ``results``."""
+def _build_report(args: argparse.Namespace, results: list[str], figure: str | None, command: str | None,
+                  folder: Path | None = None):
+    """The report of ``dynamoma report``'s ``args`` over the record files ``results``
+    (``folder``: where ``--baseline``'s relative paths start, for a page's tables)."""
     from dynamoma.sim.report import build_report
 
     def names(text: str | None, flag: str) -> list[str] | None:
@@ -425,6 +427,7 @@ def _build_report(args: argparse.Namespace, results: list[str], figure: str | No
         ablation=names(args.ablation, "--ablation"), settings=names(args.setting, "--setting"),
         reference=args.reference, comparisons=comparisons, metric=args.pair_metric,
         split_by_source=args.split_by_source, figure_path=figure, command=command,
+        baseline=[str(folder / f) if folder else f for f in names(args.baseline, "--baseline") or []],
     )
 
 
@@ -438,7 +441,8 @@ def _report(args: argparse.Namespace) -> int:
         raise ValueError("--check goes with --page")
     if not args.results:
         raise ValueError("give the benchmark records files (RESULTS), or --page FILE")
-    inputs = {Path(r).resolve() for r in args.results}
+    baseline = _names(args.baseline, "--baseline") if args.baseline else ()
+    inputs = {Path(r).resolve() for r in [*args.results, *baseline]}
     outputs = {}
     figure = None
     if args.figure:
@@ -507,7 +511,7 @@ def _report_page(args: argparse.Namespace) -> int:
         if extra or not sub.table or not sub.results:
             raise ValueError(f"a generated table names its record files and --table, and no "
                              f"{', '.join(extra) or 'output'} (got: {shlex.join(words)})")
-        report = _build_report(sub, [str(folder / r) for r in sub.results], None, None)
+        report = _build_report(sub, [str(folder / r) for r in sub.results], None, None, folder)
         return table_markdown(report, sub.table)
 
     n, stale = update_page(args.page, render, check=args.check)
@@ -590,7 +594,8 @@ def _report_command(args: argparse.Namespace, figure: str | None) -> str:
 
     words = ["dynamoma", "report", *args.results]
     for flag, value in (("--main", args.main), ("--ablation", args.ablation), ("--setting", args.setting),
-                        ("--reference", args.reference), ("--pairs", args.pairs), ("--markdown", args.markdown),
+                        ("--reference", args.reference), ("--pairs", args.pairs), ("--baseline", args.baseline),
+                        ("--markdown", args.markdown),
                         ("--json", args.json), ("--figure", figure), ("--table", args.table)):
         if value is not None:
             words += [flag, value]
@@ -612,6 +617,8 @@ def _report_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--setting", help="comma-separated settings (default: all in the records, frontal, lateral, chasing first)")
     p.add_argument("--reference", help="compare every other row with this controller (default: the first row)")
     p.add_argument("--pairs", help="comma-separated A:B pairs to compare instead of --reference")
+    p.add_argument("--baseline", help="comma-separated records files of an earlier run of the same controllers "
+                   "(e.g. before a change of the code): --table versions pairs each row with its own trials there")
     p.add_argument("--pair-metric", default="hold", choices=["hold", "grasp", "gaze", "grasp_strict"],
                    help="per-episode success flag the pairs compare (default: hold, HoldSR)")
     p.add_argument("--latest", action="store_true",
@@ -626,8 +633,9 @@ def _report_arguments(p: argparse.ArgumentParser) -> None:
     fig.add_argument("--no-figure", action="store_true", help="write no figure")
     p.add_argument("--table", choices=TABLES,
                    help="print only this table (markdown): summary (the paired metric per setting and pooled, and "
-                   "each row's pooled pair), main, ablation, pairs or objects (the paired metric per object and "
-                   "controller, the settings pooled, hardest first)")
+                   "each row's pooled pair), main, ablation, pairs, objects (the paired metric per object and "
+                   "controller, the settings pooled, hardest first) or versions (each row against its --baseline "
+                   "trials)")
     p.add_argument("--page", help="regenerate the tables of this markdown page, each between "
                    "'<!-- dynamoma report ARGS -->' and '<!-- end report -->' (ARGS: this command's arguments, "
                    "record files relative to the page, --table)")

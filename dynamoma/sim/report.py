@@ -36,6 +36,7 @@ from dynamoma.sim.runner import BENCHMARK_SETTINGS, GRASP_SOURCES, aggregate, wi
 
 __all__ = [
     "ABLATION_VARIANTS",
+    "BASELINE_SUFFIX",
     "FULL_SYSTEM",
     "PAIR_METRICS",
     "PAPER_NAMES",
@@ -58,6 +59,7 @@ __all__ = [
     "source_key",
     "table_markdown",
     "tables",
+    "version_pairs",
 ]
 
 # Rows of the paper's tables, by controller name (issue 12's variant names).
@@ -438,16 +440,56 @@ def pairs(records: Sequence[dict[str, Any]], comparisons: Sequence[tuple[str, st
                 rb = by_key.get((b, s, seed))
                 if rb is None:
                     continue
-                ra = by_key[(a, s, seed)]
-                if ra.get("scenario_digest") != rb.get("scenario_digest"):
-                    cnt["unmatched"] += 1
-                    continue
-                fa, fb = bool(ra[metric]), bool(rb[metric])
-                cnt["both" if fa and fb else "only_a" if fa else "only_b" if fb else "neither"] += 1
+                _count(cnt, by_key[(a, s, seed)], rb, metric)
             pooled.update(cnt)
             out.append(_pair(a, b, s, metric, cnt))
         out.append(_pair(a, b, "all", metric, pooled))
     return out
+
+
+#: The name a controller's baseline records get in a versions pair (``Pair.b``).
+BASELINE_SUFFIX = " (baseline)"
+
+
+def version_pairs(records: Sequence[dict[str, Any]], baseline: Sequence[dict[str, Any]],
+                  controllers: Sequence[str], settings: Sequence[str], *, metric: str = "hold") -> list[Pair]:
+    """Each of ``controllers`` against its own trials in ``baseline`` (the records of an
+    earlier version of the code, under the same controller name): per setting and pooled
+    (``setting="all"``), on the (setting, seed) pairs both ran under the same scenario
+    version, as :func:`pairs` does for two controllers. ``Pair.a`` is the controller,
+    ``Pair.b`` its name with :data:`BASELINE_SUFFIX`. A controller with no baseline
+    trial in ``settings`` is left out; none at all is a ``ValueError``."""
+    if metric not in PAIR_METRICS:
+        raise ValueError(f"metric must be one of {', '.join(PAIR_METRICS)}, got {metric!r}")
+    old = {trial_key(r): r for r in baseline}
+    out: list[Pair] = []
+    for c in controllers:
+        if not any(k[0] == c and k[1] in settings for k in old):
+            continue
+        pooled = Counter()
+        for s in settings:
+            cnt = Counter()
+            for r in records:
+                rb = old.get(trial_key(r)) if r["controller"] == c and r["setting"] == s else None
+                if rb is not None:
+                    _count(cnt, r, rb, metric)
+            pooled.update(cnt)
+            out.append(_pair(c, c + BASELINE_SUFFIX, s, metric, cnt))
+        out.append(_pair(c, c + BASELINE_SUFFIX, "all", metric, pooled))
+    if not out:
+        raise ValueError(f"the baseline records hold none of the report's controllers ({', '.join(controllers)}) "
+                         f"in its settings ({', '.join(settings)})")
+    return out
+
+
+def _count(cnt: Counter, ra: dict[str, Any], rb: dict[str, Any], metric: str) -> None:
+    """Add one common episode of ``ra`` and ``rb`` to ``cnt`` (``unmatched`` when they
+    were recorded under different scenario versions)."""
+    if ra.get("scenario_digest") != rb.get("scenario_digest"):
+        cnt["unmatched"] += 1
+        return
+    fa, fb = bool(ra[metric]), bool(rb[metric])
+    cnt["both" if fa and fb else "only_a" if fa else "only_b" if fb else "neither"] += 1
 
 
 def _pair(a: str, b: str, setting: str, metric: str, cnt: Counter) -> Pair:
@@ -512,6 +554,8 @@ class Section:
     #: object -> controller -> (successes, trials) of the paired metric, the settings
     #: pooled (:func:`object_counts`).
     objects: dict[str, dict[str, tuple[int, int]]] = field(default_factory=dict)
+    #: each row against its baseline records (:func:`version_pairs`); empty without a baseline.
+    versions: list[Pair] = field(default_factory=list)
 
 
 @dataclass
@@ -548,15 +592,17 @@ def build_report(paths: Sequence[str | Path], *, latest: bool = False, main: Seq
                  ablation: Sequence[str] | None = None, settings: Sequence[str] | None = None,
                  reference: str | None = None, comparisons: Sequence[tuple[str, str]] | None = None,
                  metric: str = "hold", split_by_source: bool = False, figure_path: str | Path | None = None,
-                 command: str | None = None) -> Report:
+                 command: str | None = None, baseline: Sequence[str | Path] = ()) -> Report:
     """:func:`load` the files, then per grasp source :func:`tables`, :func:`pairs`
     (``comparisons``, default :func:`reference_pairs` of the tables' rows and
-    ``reference``) and, if ``figure_path`` is given, :func:`figure` (with several
-    sources, ``<stem>_<source>.png`` each). Records of several grasp sources are a
-    ``ValueError`` (naming the files) unless ``split_by_source``."""
+    ``reference``), with ``baseline`` record files (an earlier version's runs of the same
+    controllers) :func:`version_pairs`, and, if ``figure_path`` is given, :func:`figure`
+    (with several sources, ``<stem>_<source>.png`` each). Records of several grasp sources
+    are a ``ValueError`` (naming the files) unless ``split_by_source``."""
     if metric not in PAIR_METRICS:
         raise ValueError(f"--pair-metric must be one of {', '.join(PAIR_METRICS)}, got {metric!r}")
     loaded = load(paths, latest=latest)
+    old = _split_sources(load(baseline, latest=latest)) if baseline else {}
     groups = _split_sources(loaded)
     if len(groups) > 1 and not split_by_source:
         files = {s: sorted({loaded.origins[source_key(r)][0] for r in rs}) for s, rs in groups.items()}
@@ -584,7 +630,12 @@ def build_report(paths: Sequence[str | Path], *, latest: bool = False, main: Seq
             if len(groups) > 1:
                 fp = fp.with_name(f"{fp.stem}_{source}{fp.suffix or '.png'}")
             fig = str(figure(t, fp))
-        sections.append(Section(tables=t, pairs=ps, figure=fig, objects=object_counts(sel, metric)))
+        versions = []
+        if baseline:
+            if source not in old:
+                raise ValueError(f"the baseline records hold no trial of grasp source {source}")
+            versions = version_pairs(sel, old[source], t.controllers, t.settings, metric=metric)
+        sections.append(Section(tables=t, pairs=ps, figure=fig, objects=object_counts(sel, metric), versions=versions))
     return Report(files=loaded.files, sections=sections, warnings=loaded.warnings, metric=metric, command=command)
 
 
@@ -684,6 +735,25 @@ def _summary_md(sec: Section, metric: str) -> list[str]:
     return lines
 
 
+def _versions_md(sec: Section, metric: str) -> list[str]:
+    """One row per controller with baseline trials: ``metric``'s rate per setting on the
+    common episodes, this version / the baseline, and the pooled pair."""
+    name, settings = PAIR_METRICS[metric], sec.tables.settings
+    head = [f"{name} % (this / baseline)", *settings, "episodes", "only this : only baseline", "p"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["--:"] * (len(head) - 1)) + "|"]
+    by = {(q.a, q.setting): q for q in sec.versions}
+    for c in _ordered([q.a for q in sec.versions]):
+        cells = [_row_name(c)]
+        for s in settings:
+            q = by[(c, s)]
+            cells.append(f"{q.rate_a:.1f} / {q.rate_b:.1f}" if q.episodes else "–")
+        q = by[(c, "all")]
+        extra = f" ({q.unmatched} unmatched)" if q.unmatched else ""
+        cells += [f"{q.episodes}{extra}", f"{q.only_a} : {q.only_b}", _p(q.p_value)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _objects_md(sec: Section, metric: str) -> list[str]:
     """One row per object, hardest first (the first controller's rate, then the name):
     each controller's ``metric`` successes / trials and rate, the settings pooled."""
@@ -708,8 +778,9 @@ def _objects_md(sec: Section, metric: str) -> list[str]:
 def table_markdown(report: Report, table: str) -> str:
     """One table of a one-source ``report`` as markdown: ``summary`` (the paired metric's
     rate per setting and pooled, and each row's pooled pair), ``main`` / ``ablation`` (the
-    Tab. 1 / Tab. 2 layouts), ``pairs`` (every paired comparison) or ``objects`` (the
-    paired metric per object and controller)."""
+    Tab. 1 / Tab. 2 layouts), ``pairs`` (every paired comparison), ``objects`` (the
+    paired metric per object and controller) or ``versions`` (each row against its
+    baseline records, :func:`version_pairs`)."""
     if table not in TABLES:
         raise ValueError(f"table must be one of {', '.join(TABLES)}, got {table!r}")
     if len(report.sections) != 1:
@@ -717,11 +788,14 @@ def table_markdown(report: Report, table: str) -> str:
     sec = report.sections[0]
     if table == "ablation" and not sec.tables.ablation:
         raise ValueError("the report has no Tab. 2 rows (no ablation variant, or --ablation none)")
+    if table == "versions" and not sec.versions:
+        raise ValueError("the versions table needs --baseline: the records of an earlier run of the same controllers")
     lines = {"summary": lambda: _summary_md(sec, report.metric),
              "main": lambda: _table_md(sec.tables, sec.tables.main),
              "ablation": lambda: _table_md(sec.tables, sec.tables.ablation),
              "pairs": lambda: _pairs_md(sec.pairs, report.metric),
-             "objects": lambda: _objects_md(sec, report.metric)}[table]()
+             "objects": lambda: _objects_md(sec, report.metric),
+             "versions": lambda: _versions_md(sec, report.metric)}[table]()
     return "\n".join(lines)
 
 
@@ -832,6 +906,7 @@ def report_dict(report: Report) -> dict[str, Any]:
             "objects": {o: {c: {"successes": k, "trials": n} for c, (k, n) in cs.items()}
                         for o, cs in sorted(sec.objects.items())},
             "figure": sec.figure,
+            **({"versions": [asdict(p) for p in sec.versions]} if sec.versions else {}),
         })
     return to_json({
         "schema": RECORD_SCHEMA,

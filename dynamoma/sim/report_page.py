@@ -27,7 +27,7 @@ __all__ = ["BEGIN", "END", "TABLES", "Block", "find_blocks", "fill_blocks", "upd
 
 #: The tables ``dynamoma report --table`` (and so a page) can hold, see
 #: :func:`dynamoma.sim.report.table_markdown`.
-TABLES = ("summary", "main", "ablation", "pairs", "objects")
+TABLES = ("summary", "main", "ablation", "pairs", "objects", "versions")
 
 BEGIN = "<!-- dynamoma report "
 END = "<!-- end report -->"

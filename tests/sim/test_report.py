@@ -24,6 +24,7 @@ from dynamoma.sim.report import (
     sign_test,
     tables,
     table_markdown,
+    version_pairs,
 )
 from dynamoma.sim.runner import mean_interval, wilson_interval
 
@@ -168,6 +169,43 @@ def test_pairs_only_on_common_seeds():
     rs = [rec("A", "frontal", s, hold=True) for s in range(6)] + [rec("B", "frontal", s) for s in (4, 5, 6, 7)]
     p = pairs(rs, [("B", "A")])[0]
     assert (p.episodes, p.only_a, p.only_b) == (2, 0, 2)
+
+
+def test_versions_pair_each_controller_with_its_own_baseline_trials(tmp_path, capsys):
+    """The hand case as this version; as the baseline, A holds 5..9 of frontal (seeds
+    0..7 only) and nothing of chasing, and B's chasing seed 3 was recorded under another
+    scenario version."""
+    new = hand_case()
+    old = [rec("A", "frontal", s, hold=s >= 5) for s in range(8)] + [rec("A", "chasing", s) for s in range(4)]
+    old += [rec("B", "chasing", s, hold=True, digest="other" if s == 3 else None) for s in range(4)]
+    ps = {(q.a, q.setting): q for q in version_pairs(new, old, ["A", "B"], ["frontal", "chasing"])}
+    fa = ps[("A", "frontal")]  # common seeds 0..7: new holds 0..6, old 5..7
+    assert (fa.b, fa.episodes, fa.both, fa.only_a, fa.only_b, fa.neither) == ("A (baseline)", 8, 2, 5, 1, 0)
+    assert (ps[("A", "chasing")].only_a, ps[("A", "chasing")].only_b) == (1, 0)
+    assert (ps[("A", "all")].episodes, ps[("A", "all")].only_a, ps[("A", "all")].only_b) == (12, 6, 1)
+    assert ps[("B", "frontal")].episodes == 0  # no baseline trial there: an empty pair, shown as such
+    cb = ps[("B", "chasing")]
+    assert (cb.episodes, cb.unmatched, cb.only_b) == (3, 1, 3)
+    with pytest.raises(ValueError, match="none of the report's controllers"):
+        version_pairs(new, old, ["B"], ["lateral"])
+
+    write(tmp_path / "new.jsonl", new)
+    write(tmp_path / "old.jsonl", old)
+    assert cli.main(["report", str(tmp_path / "new.jsonl"), "--baseline", str(tmp_path / "old.jsonl"),
+                     "--table", "versions"]) == 0
+    out = capsys.readouterr().out
+    assert "| `A` | 87.5 / 37.5 | 25.0 / 0.0 | 12 | 6 : 1 | 0.125 |" in out
+    assert "| `B` | – | 0.0 / 100.0 | 3 (1 unmatched) | 0 : 3 | 0.250 |" in out
+    assert cli.main(["report", str(tmp_path / "new.jsonl"), "--table", "versions"]) == 2
+    assert "needs --baseline" in capsys.readouterr().err
+    # The report's JSON carries the pairs; a page's baseline path is relative to the page.
+    rep = report_dict(build_report([tmp_path / "new.jsonl"], baseline=[tmp_path / "old.jsonl"]))
+    assert len(rep["sections"][0]["versions"]) == 6
+    assert "versions" not in report_dict(build_report([tmp_path / "new.jsonl"]))["sections"][0]
+    page = tmp_path / "page.md"
+    page.write_text("<!-- dynamoma report new.jsonl --baseline old.jsonl --table versions -->\n<!-- end report -->\n")
+    assert cli.main(["report", "--page", str(page)]) == 0
+    assert "| `A` | 87.5 / 37.5 |" in page.read_text()
 
 
 def test_sign_test():
