@@ -145,7 +145,8 @@ class SelfClearanceModel:
     A sphere's name defaults to its frame, a capsule's to ``"frame_a-frame_b"``, a box's
     to its frame. After construction every field is a tuple of normalised entries:
     ``(frame, radius, name)``, ``(frame_a, frame_b, radius, name)``, ``(frame, (hx, hy,
-    hz), name)``, ``(name, parent_frame, (x, y, z))`` and ``(sphere, other)``. The whole-body controller keeps each pair apart
+    hz), name)``, ``(name, parent_frame, (x, y, z))`` and ``(sphere, other)``. The
+    whole-body controller keeps each pair apart
     (:class:`dynamoma.control.clearance.SelfClearance`). Empty by default: no rows.
     """
 

@@ -470,9 +470,8 @@ def version_pairs(records: Sequence[dict[str, Any]], baseline: Sequence[dict[str
         for s in settings:
             cnt = Counter()
             for r in records:
-                rb = old.get(trial_key(r)) if r["controller"] == c and r["setting"] == s else None
-                if rb is not None:
-                    _count(cnt, r, rb, metric)
+                if r["controller"] == c and r["setting"] == s and trial_key(r) in old:
+                    _count(cnt, r, old[trial_key(r)], metric)
             pooled.update(cnt)
             out.append(_pair(c, c + BASELINE_SUFFIX, s, metric, cnt))
         out.append(_pair(c, c + BASELINE_SUFFIX, "all", metric, pooled))
